@@ -1,0 +1,36 @@
+"""The one error type for bad user input: it names the file, the key/frame and what was expected."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class InputError(ValueError):
+    """Bad input given by a user (a capture, a run directory, a render request, an image, a mesh).
+
+    The message always names the file; where known also the frame index and the key, and what was
+    expected. The CLI prints it without a stack trace.
+    """
+
+    def __init__(
+        self,
+        file: str | Path,
+        message: str,
+        *,
+        key: str | None = None,
+        frame: int | None = None,
+        expected: str | None = None,
+    ) -> None:
+        self.file = str(file)
+        self.key = key
+        self.frame = frame
+        self.expected = expected
+        where = self.file
+        if frame is not None:
+            where += f", frame {frame}"
+        if key is not None:
+            where += f", key '{key}'"
+        text = f"{where}: {message}"
+        if expected is not None:
+            text += f" (expected {expected})"
+        super().__init__(text)
