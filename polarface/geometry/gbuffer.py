@@ -1,0 +1,100 @@
+"""Decode compact records into the per-pixel geometry the shading needs (a G-buffer), on any device.
+
+Names carry the convention: w_i points from the surface towards the light, w_o towards the camera,
+both unit; `light_dist` is d in I / d^2; `scale` is exposure * M(p).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from polarface.geometry.mesh import Mesh
+from polarface.geometry.records import Records
+
+
+@dataclass(frozen=True)
+class MeshTensors:
+    positions: torch.Tensor  # (V,3)
+    uvs: torch.Tensor  # (V,2)
+    normals: torch.Tensor  # (V,3)
+    tangents: torch.Tensor  # (V,4)
+    faces: torch.Tensor  # (F,3) int64
+
+    @classmethod
+    def from_mesh(cls, mesh: Mesh, device="cpu", dtype=torch.float32) -> "MeshTensors":
+        def t(a):
+            return torch.as_tensor(np.ascontiguousarray(a), dtype=dtype, device=device)
+
+        return cls(t(mesh.positions), t(mesh.uvs), t(mesh.normals), t(mesh.tangents),
+                   torch.as_tensor(mesh.faces, dtype=torch.int64, device=device))
+
+
+@dataclass(frozen=True)
+class FrameTable:
+    """Per-frame values indexed by a record's frame id."""
+
+    centre: torch.Tensor  # (F,3) camera centres, scaled world
+    light_position: torch.Tensor  # (F,3)
+    exposure: torch.Tensor  # (F,)
+    parallel: torch.Tensor  # (F,) bool: parallel-polarized (specular observed)
+
+    def to(self, device) -> "FrameTable":
+        return FrameTable(*(getattr(self, k).to(device) for k in self.__dataclass_fields__))
+
+
+@dataclass(frozen=True)
+class GBuffer:
+    uv: torch.Tensor  # (N,2)
+    position: torch.Tensor  # (N,3)
+    normal: torch.Tensor  # (N,3) interpolated vertex normal, unit
+    tangent: torch.Tensor  # (N,3) interpolated tangent (not yet orthogonalized)
+    tangent_sign: torch.Tensor  # (N,1)
+    w_i: torch.Tensor  # (N,3)
+    w_o: torch.Tensor  # (N,3)
+    light_dist: torch.Tensor  # (N,1)
+    log2_footprint: torch.Tensor  # (N,)
+    scale: torch.Tensor  # (N,1) exposure * M(p)
+    parallel: torch.Tensor  # (N,) bool
+    target: torch.Tensor  # (N,3) linear target colour
+    pixel: torch.Tensor  # (N,) int64
+    frame: torch.Tensor  # (N,) int64
+
+    def __len__(self) -> int:
+        return int(self.uv.shape[0])
+
+
+def _unit(v: torch.Tensor) -> torch.Tensor:
+    return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-20)
+
+
+def decode(records: Records, mesh: MeshTensors, frames: FrameTable) -> GBuffer:
+    """Records (on the mesh's device) -> G-buffer in the mesh tensors' dtype."""
+    dtype = mesh.positions.dtype
+    tri = records.tri.long()
+    frame = records.frame.long()
+    b1, b2 = records.barycentrics(dtype)
+    w = torch.stack([1.0 - b1 - b2, b1, b2], dim=-1)[..., None]  # (N,3,1)
+    f = mesh.faces[tri]  # (N,3)
+
+    def interp(attr):
+        return (attr[f] * w).sum(dim=1)
+
+    pos = interp(mesh.positions)
+    normal = _unit(interp(mesh.normals))
+    tan4 = mesh.tangents[f]
+    tangent = (tan4[..., :3] * w).sum(dim=1)
+    sign = torch.where(tan4[:, 0, 3:] < 0, -1.0, 1.0).to(dtype)
+    to_light = frames.light_position.to(dtype)[frame] - pos
+    dist = to_light.norm(dim=-1, keepdim=True)
+    w_i = to_light / dist.clamp_min(1e-20)
+    w_o = _unit(frames.centre.to(dtype)[frame] - pos)
+    scale = frames.exposure.to(dtype)[frame, None] * records.atten.to(dtype)[:, None]
+    return GBuffer(
+        uv=interp(mesh.uvs), position=pos, normal=normal, tangent=tangent, tangent_sign=sign,
+        w_i=w_i, w_o=w_o, light_dist=dist, log2_footprint=records.log2_footprint.to(dtype),
+        scale=scale, parallel=frames.parallel[frame], target=records.rgb.to(dtype),
+        pixel=records.pixel.long(), frame=frame,
+    )

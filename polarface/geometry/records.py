@@ -1,0 +1,256 @@
+"""Per-pixel observation records: every frame is ray-cast once into these.
+
+A record is 24 bytes (`RECORD_DTYPE`): pixel index, triangle id, quantized barycentrics, target
+linear RGB, log2 of the uv footprint, the attenuation M(p) and the frame id. Everything else the
+shading needs (uv, position, normal, tangent frame, omega, d, n.omega) is decoded from these plus the
+mesh and the frame table by `polarface.geometry.gbuffer.decode`, on the device, per batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy import ndimage
+
+from polarface.capture.cameras import Camera, pixel_directions_camera
+from polarface.geometry.mesh import Mesh
+from polarface.geometry.raycast import EmbreeCaster
+
+RECORD_DTYPE = np.dtype(
+    [
+        ("pixel", "<u4"),  # y * width + x
+        ("tri", "<i4"),
+        ("bary", "<u2", (2,)),  # b1, b2 quantized to [0, 65535]
+        ("rgb", "<f2", (3,)),  # target, linear, colour corrected (0 when there is no target)
+        ("log2_footprint", "<f2"),  # log2 of the uv footprint of the pixel (uv units per pixel)
+        ("atten", "<f2"),  # flash attenuation M(p)
+        ("frame", "<u2"),
+    ]
+)
+BARY_SCALE = 65535.0
+
+
+@dataclass(frozen=True)
+class CastOptions:
+    silhouette_band: int = 3  # pixels within this many pixels of the mesh outline are dropped
+    min_cos: float = 0.0  # drop records with n.omega_i or n.omega_o <= this (interpolated normal)
+    drop_shadowed: bool = True  # drop pixels whose shadow ray to the light is blocked
+    rows_per_chunk: int = 0  # 0: chosen so that a chunk is ~1M rays
+
+
+def _pixel_grid(width: int, rows: slice) -> tuple[np.ndarray, np.ndarray]:
+    ys, xs = np.mgrid[rows, 0:width]
+    return xs.reshape(-1), ys.reshape(-1)
+
+
+def _rays(camera: Camera, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+    d = pixel_directions_camera(camera.intrinsics, px, py) @ camera.rotation.T
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def uv_footprint(mesh: Mesh, tri: np.ndarray, origin: np.ndarray, ray_dx: np.ndarray, ray_dy: np.ndarray, uv: np.ndarray):
+    """uv footprint of pixels from ray differentials: the neighbour rays (one pixel right, one pixel
+    down) are intersected with the plane of the hit triangle and mapped to uv; returns
+    max(|d uv/dx|, |d uv/dy|) in uv units per pixel."""
+    f = mesh.faces[tri]
+    p0, p1, p2 = (mesh.positions[f[:, k]] for k in range(3))
+    t0, t1, t2 = (mesh.uvs[f[:, k]] for k in range(3))
+    e1, e2 = p1 - p0, p2 - p0
+    ng = np.cross(e1, e2)
+    d00 = np.sum(e1 * e1, 1)
+    d01 = np.sum(e1 * e2, 1)
+    d11 = np.sum(e2 * e2, 1)
+    denom = d00 * d11 - d01 * d01
+    denom = np.where(np.abs(denom) < 1e-30, 1e-30, denom)
+    out = []
+    for d in (ray_dx, ray_dy):
+        dn = np.sum(d * ng, 1)
+        dn = np.where(np.abs(dn) < 1e-20, 1e-20, dn)
+        t = np.sum((p0 - origin) * ng, 1) / dn
+        v = origin + t[:, None] * d - p0
+        d20, d21 = np.sum(v * e1, 1), np.sum(v * e2, 1)
+        b1 = (d11 * d20 - d01 * d21) / denom
+        b2 = (d00 * d21 - d01 * d20) / denom
+        uvn = t0 + b1[:, None] * (t1 - t0) + b2[:, None] * (t2 - t0)
+        out.append(np.linalg.norm(uvn - uv, axis=1))
+    return np.maximum(out[0], out[1])
+
+
+def interpolate(mesh: Mesh, attr: np.ndarray, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    f = mesh.faces[tri]
+    b0 = 1.0 - b1 - b2
+    return attr[f[:, 0]] * b0[:, None] + attr[f[:, 1]] * b1[:, None] + attr[f[:, 2]] * b2[:, None]
+
+
+@dataclass(frozen=True)
+class FrameHits:
+    """What each pixel centre of a frame sees: (H,W) arrays; tri = -1 for background."""
+
+    tri: np.ndarray  # int32
+    b1: np.ndarray  # float32
+    b2: np.ndarray  # float32
+    t: np.ndarray  # float32, distance from the camera centre along the unit ray
+
+    @property
+    def hit(self) -> np.ndarray:
+        return self.tri >= 0
+
+
+def cast_frame(caster: EmbreeCaster, camera: Camera, rows_per_chunk: int = 0) -> FrameHits:
+    """Ray-cast every pixel centre of a frame (distortion applied), in chunks of rows."""
+    w, h = camera.intrinsics.width, camera.intrinsics.height
+    rpc = rows_per_chunk or max(1, (1 << 20) // max(w, 1))
+    tri = np.full((h, w), -1, np.int32)
+    b1 = np.zeros((h, w), np.float32)
+    b2 = np.zeros((h, w), np.float32)
+    t = np.full((h, w), np.inf, np.float32)
+    for y0 in range(0, h, rpc):
+        rows = slice(y0, min(h, y0 + rpc))
+        px, py = _pixel_grid(w, rows)
+        d = _rays(camera, px + 0.5, py + 0.5)
+        hits = caster.intersect(np.broadcast_to(camera.centre, d.shape), d)
+        tri[rows] = hits.tri.reshape(-1, w)
+        b1[rows] = hits.b1.reshape(-1, w)
+        b2[rows] = hits.b2.reshape(-1, w)
+        t[rows] = hits.t.reshape(-1, w)
+    return FrameHits(tri, b1, b2, t)
+
+
+def build_frame_records(
+    caster: EmbreeCaster,
+    mesh: Mesh,
+    camera: Camera,
+    light_position: np.ndarray,
+    frame_id: int,
+    *,
+    image: np.ndarray | None = None,
+    mask: np.ndarray | None = None,
+    attenuation: np.ndarray | None = None,
+    options: CastOptions = CastOptions(),
+    hits: FrameHits | None = None,
+) -> np.ndarray:
+    """Ray-cast one frame (pixel centres, distortion applied) into a structured array of records.
+
+    image: (H,W,3) linear target or None; mask: (H,W) bool, True = usable; attenuation: (H,W) M(p).
+    Pixels are dropped when they miss the mesh, lie within `silhouette_band` pixels of its outline,
+    are masked out, see the surface from behind or at n.omega <= min_cos, or (light away from the
+    camera) are in shadow.
+    """
+    intr = camera.intrinsics
+    w, h = intr.width, intr.height
+    rpc = options.rows_per_chunk or max(1, (1 << 20) // max(w, 1))
+    hits = hits if hits is not None else cast_frame(caster, camera, rpc)
+    usable = hits.hit
+    if options.silhouette_band > 0:
+        usable = ndimage.binary_erosion(usable, iterations=options.silhouette_band, border_value=0)
+    if mask is not None:
+        usable = usable & mask
+    light_position = np.asarray(light_position, dtype=np.float64)
+    centre = camera.centre
+    colocated = np.linalg.norm(light_position - centre) < 1e-9
+    chunks = []
+    for y0 in range(0, h, rpc):
+        rows = slice(y0, min(h, y0 + rpc))
+        sel = usable[rows].reshape(-1)
+        if not sel.any():
+            continue
+        px, py = _pixel_grid(w, rows)
+        px, py = px[sel], py[sel]
+        tri = hits.tri[py, px].astype(np.int64)
+        b1 = hits.b1[py, px].astype(np.float64).clip(0, 1)
+        b2 = hits.b2[py, px].astype(np.float64).clip(0, 1)
+        d = _rays(camera, px + 0.5, py + 0.5)
+        x = interpolate(mesh, mesh.positions, tri, b1, b2)
+        n = interpolate(mesh, mesh.normals, tri, b1, b2)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
+        to_light = light_position - x
+        dist = np.linalg.norm(to_light, axis=1)
+        wi = to_light / np.maximum(dist, 1e-20)[:, None]
+        keep = np.sum(n * (-d), 1) > options.min_cos
+        keep &= np.sum(n * wi, 1) > options.min_cos
+        if options.drop_shadowed and not colocated and keep.any():
+            k = np.flatnonzero(keep)
+            keep[k[shadowed(caster, x[k], n[k], light_position)]] = False
+        if not keep.any():
+            continue
+        tri, b1, b2, px, py, d = tri[keep], b1[keep], b2[keep], px[keep], py[keep], d[keep]
+        uv = interpolate(mesh, mesh.uvs, tri, b1, b2)
+        dx = _rays(camera, px + 1.5, py + 0.5)
+        dy = _rays(camera, px + 0.5, py + 1.5)
+        fp = uv_footprint(mesh, tri, np.broadcast_to(centre, d.shape), dx, dy, uv)
+        rec = np.zeros(len(tri), RECORD_DTYPE)
+        rec["pixel"] = py * w + px
+        rec["tri"] = tri
+        rec["bary"][:, 0] = np.rint(b1 * BARY_SCALE)
+        rec["bary"][:, 1] = np.rint(b2 * BARY_SCALE)
+        if image is not None:
+            rec["rgb"] = image[py, px, :3]
+        rec["log2_footprint"] = np.log2(np.maximum(fp, 1e-12))
+        rec["atten"] = 1.0 if attenuation is None else attenuation[py, px]
+        rec["frame"] = frame_id
+        chunks.append(rec)
+    if not chunks:
+        return np.zeros(0, RECORD_DTYPE)
+    return np.concatenate(chunks)
+
+
+def shadowed(caster: EmbreeCaster, x: np.ndarray, n: np.ndarray, light_position: np.ndarray) -> np.ndarray:
+    """True where the segment from surface point x (offset along its normal) to the light is blocked."""
+    to_light = np.asarray(light_position, dtype=np.float64) - x
+    dist = np.linalg.norm(to_light, axis=1)
+    wi = to_light / np.maximum(dist, 1e-20)[:, None]
+    eps = 1e-4
+    return caster.occluded(x + eps * n, wi, np.maximum(dist - 2 * eps, 0.0))
+
+
+@dataclass
+class Records:
+    """Records as torch tensors (SoA, 24 bytes a record) on any device."""
+
+    pixel: torch.Tensor  # (N,) int32
+    tri: torch.Tensor  # (N,) int32
+    bary: torch.Tensor  # (N,2) int16 holding uint16 bits
+    rgb: torch.Tensor  # (N,3) float16
+    log2_footprint: torch.Tensor  # (N,) float16
+    atten: torch.Tensor  # (N,) float16
+    frame: torch.Tensor  # (N,) int16
+
+    @classmethod
+    def from_numpy(cls, rec: np.ndarray) -> "Records":
+        return cls(
+            pixel=torch.from_numpy(rec["pixel"].astype(np.int32)),
+            tri=torch.from_numpy(rec["tri"].astype(np.int32)),
+            bary=torch.from_numpy(np.ascontiguousarray(rec["bary"]).view(np.int16)),
+            rgb=torch.from_numpy(np.ascontiguousarray(rec["rgb"])),
+            log2_footprint=torch.from_numpy(np.ascontiguousarray(rec["log2_footprint"])),
+            atten=torch.from_numpy(np.ascontiguousarray(rec["atten"])),
+            frame=torch.from_numpy(rec["frame"].astype(np.int16)),
+        )
+
+    def fields(self) -> dict[str, torch.Tensor]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+    def __len__(self) -> int:
+        return int(self.tri.shape[0])
+
+    def select(self, idx: torch.Tensor) -> "Records":
+        return Records(**{k: v[idx] for k, v in self.fields().items()})
+
+    def to(self, device) -> "Records":
+        return Records(**{k: v.to(device) for k, v in self.fields().items()})
+
+    @property
+    def nbytes(self) -> int:
+        return sum(v.element_size() * v.numel() for v in self.fields().values())
+
+    @staticmethod
+    def cat(parts: list["Records"]) -> "Records":
+        keys = Records.__dataclass_fields__
+        return Records(**{k: torch.cat([getattr(p, k) for p in parts]) for k in keys})
+
+    def barycentrics(self, dtype=torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+        q = self.bary.to(torch.int32) & 0xFFFF
+        b = q.to(dtype) / BARY_SCALE
+        return b[:, 0], b[:, 1]

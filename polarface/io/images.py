@@ -1,0 +1,238 @@
+"""Image files in and out: PNG (8/16 bit), JPEG, HEIC/HEIF and OpenEXR, as HxWxC float32 numpy arrays.
+
+Integer formats are returned as ENCODED values in [0, 1] (no transfer function is applied here; see
+`polarface.io.colour` for sRGB <-> linear). EXR files are returned as their raw (linear) float values.
+
+PNG is read and written with OpenCV because Pillow silently reduces 16-bit RGB PNGs to 8 bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from polarface.errors import InputError
+
+PNG_SUFFIXES = (".png",)
+JPEG_SUFFIXES = (".jpg", ".jpeg")
+HEIF_SUFFIXES = (".heic", ".heif")
+EXR_SUFFIXES = (".exr",)
+IMAGE_SUFFIXES = PNG_SUFFIXES + JPEG_SUFFIXES + HEIF_SUFFIXES + EXR_SUFFIXES
+_EXPECTED_FORMATS = "an image file ending in " + ", ".join(IMAGE_SUFFIXES)
+
+
+@dataclass(frozen=True)
+class Image:
+    """A decoded image.
+
+    pixels: float32 HxWxC (C = 1, 3 or 4). ENCODED values in [0, 1] for integer formats, raw linear
+    values for EXR. is_float: True for EXR. bit_depth: 8 or 16 for integer formats; 16 (half) or 32
+    for EXR. path: the file it was read from.
+    """
+
+    pixels: np.ndarray
+    is_float: bool
+    bit_depth: int
+    path: str
+
+    @property
+    def height(self) -> int:
+        """Number of pixel rows."""
+        return int(self.pixels.shape[0])
+
+    @property
+    def width(self) -> int:
+        """Number of pixel columns."""
+        return int(self.pixels.shape[1])
+
+    @property
+    def channels(self) -> int:
+        """Number of channels (1, 3 or 4)."""
+        return int(self.pixels.shape[2])
+
+
+def read_image(path: str | Path) -> Image:
+    """Read a PNG, JPEG, HEIC/HEIF or EXR file; every failure is an `InputError` naming the file."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in IMAGE_SUFFIXES:
+        raise InputError(path, f"unsupported image file extension '{path.suffix}'", expected=_EXPECTED_FORMATS)
+    if not path.is_file():
+        raise InputError(path, "image file not found", expected="an existing readable file")
+    if suffix in PNG_SUFFIXES:
+        return _read_png(path)
+    if suffix in EXR_SUFFIXES:
+        return _read_exr(path)
+    return _read_pillow(path, heif=suffix in HEIF_SUFFIXES)
+
+
+def _as_hwc(pixels: np.ndarray) -> np.ndarray:
+    """Give a 2-D array a trailing channel axis of size 1."""
+    return pixels[:, :, None] if pixels.ndim == 2 else pixels
+
+
+def _read_png(path: Path) -> Image:
+    """Decode a PNG with OpenCV (keeps 16 bit), BGR(A) -> RGB(A), scale to [0, 1]."""
+    try:
+        data = np.fromfile(str(path), dtype=np.uint8)
+        raw = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    except (OSError, cv2.error) as exc:
+        raise InputError(path, f"cannot decode PNG image: {exc}", expected="a valid PNG file") from None
+    if raw is None:
+        raise InputError(path, "cannot decode PNG image (corrupt or not a PNG)", expected="a valid PNG file")
+    if raw.dtype == np.uint8:
+        scale, bits = 255.0, 8
+    elif raw.dtype == np.uint16:
+        scale, bits = 65535.0, 16
+    else:
+        raise InputError(path, f"unsupported PNG sample type {raw.dtype}", expected="8- or 16-bit PNG")
+    raw = _as_hwc(raw)
+    if raw.shape[2] == 3:
+        raw = raw[:, :, ::-1]
+    elif raw.shape[2] == 4:
+        raw = raw[:, :, [2, 1, 0, 3]]
+    elif raw.shape[2] == 2:  # grey + alpha (OpenCV normally expands this to BGRA already)
+        raw = np.concatenate([raw[:, :, :1]] * 3 + [raw[:, :, 1:]], axis=2)
+    pixels = np.ascontiguousarray(raw, dtype=np.float32) / np.float32(scale)
+    return Image(pixels=pixels, is_float=False, bit_depth=bits, path=str(path))
+
+
+def _register_heif(path: Path) -> None:
+    """Register the pillow_heif opener, or explain how to install it."""
+    try:
+        import pillow_heif
+    except ImportError:
+        raise InputError(
+            path,
+            "reading HEIC/HEIF images needs the optional 'pillow-heif' package; install polarface[heic]",
+            expected="pillow-heif installed",
+        ) from None
+    pillow_heif.register_heif_opener()
+
+
+def _read_pillow(path: Path, heif: bool) -> Image:
+    """Decode a JPEG or HEIC/HEIF with Pillow, applying the EXIF orientation."""
+    from PIL import Image as PILImage
+    from PIL import ImageOps, UnidentifiedImageError
+
+    if heif:
+        _register_heif(path)
+    kind = "HEIC/HEIF" if heif else "JPEG"
+    try:
+        with PILImage.open(path) as im:
+            im.load()
+            im = ImageOps.exif_transpose(im)
+            bits = 16 if im.mode in ("I;16", "I;16B", "I;16L", "I") else 8
+            if im.mode in ("L", "RGB", "RGBA"):
+                arr = np.asarray(im)
+            elif im.mode == "LA":
+                arr = np.asarray(im.convert("RGBA"))
+            elif bits == 16:
+                arr = np.asarray(im).astype(np.uint16)
+            else:
+                arr = np.asarray(im.convert("RGB"))
+    except (OSError, UnidentifiedImageError, ValueError, SyntaxError) as exc:
+        raise InputError(path, f"cannot decode {kind} image: {exc}", expected=f"a valid {kind} file") from None
+    scale = 65535.0 if bits == 16 else 255.0
+    pixels = np.ascontiguousarray(_as_hwc(arr), dtype=np.float32) / np.float32(scale)
+    return Image(pixels=pixels, is_float=False, bit_depth=bits, path=str(path))
+
+
+def _read_exr(path: Path) -> Image:
+    """Decode an EXR with the OpenEXR 3.x API: R,G,B[,A] -> 3/4 channels, Y[,A] -> 1 (or RGBA)."""
+    import OpenEXR
+
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as exr:
+            chans = {name: np.asarray(ch.pixels) for name, ch in exr.channels().items()}
+    except Exception as exc:  # OpenEXR raises plain RuntimeError/Exception types
+        raise InputError(path, f"cannot decode EXR image: {exc}", expected="a valid OpenEXR file") from None
+    names = set(chans)
+    if {"R", "G", "B"} <= names:
+        order = ["R", "G", "B"] + (["A"] if "A" in names else [])
+    elif "Y" in names:
+        order = ["Y", "Y", "Y", "A"] if "A" in names else ["Y"]
+    elif len(names) == 1:
+        order = list(names)
+    else:
+        raise InputError(
+            path, f"EXR has channels {sorted(names)}", expected="channels R,G,B[,A] or Y[,A] or a single channel"
+        )
+    bits = 16 if all(chans[n].dtype == np.float16 for n in order) else 32
+    pixels = np.stack([chans[n].astype(np.float32) for n in order], axis=2)
+    return Image(pixels=np.ascontiguousarray(pixels), is_float=True, bit_depth=bits, path=str(path))
+
+
+def _check_pixels(path: str | Path, pixels: np.ndarray) -> np.ndarray:
+    """Validate an HxW or HxWxC (C = 1, 3, 4) array and return it as HxWxC."""
+    pixels = np.asarray(pixels)
+    if pixels.ndim == 2:
+        pixels = pixels[:, :, None]
+    if pixels.ndim != 3 or pixels.shape[2] not in (1, 3, 4) or pixels.shape[0] == 0 or pixels.shape[1] == 0:
+        raise InputError(path, f"cannot write pixels of shape {pixels.shape}",
+                         expected="HxW or HxWxC with C in 1, 3, 4")
+    return pixels
+
+
+def write_exr(path: str | Path, pixels: np.ndarray, half: bool = False) -> None:
+    """Write float pixels as a ZIP-compressed EXR: 1 channel as "Y", 3 as "RGB", 4 as "RGBA"."""
+    import OpenEXR
+
+    pixels = _check_pixels(path, pixels)
+    data = np.ascontiguousarray(pixels, dtype=np.float16 if half else np.float32)
+    n = data.shape[2]
+    channels = {"Y": data[:, :, 0].copy()} if n == 1 else {("RGB" if n == 3 else "RGBA"): data}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with OpenEXR.File(header, channels) as exr:
+        exr.write(str(path))
+
+
+def _quantize(pixels: np.ndarray, bits: int) -> np.ndarray:
+    """Encoded [0, 1] floats -> uint8/uint16 (clipped, rounded with np.rint)."""
+    top = 255 if bits == 8 else 65535
+    values = np.rint(np.clip(np.nan_to_num(pixels.astype(np.float64), nan=0.0), 0.0, 1.0) * top)
+    return values.astype(np.uint8 if bits == 8 else np.uint16)
+
+
+def write_png(path: str | Path, pixels: np.ndarray, bits: int) -> None:
+    """Write ENCODED [0, 1] pixels (HxW or HxWxC, C = 1/3/4) as an 8- or 16-bit PNG with OpenCV."""
+    if bits not in (8, 16):
+        raise InputError(path, f"unsupported PNG bit depth {bits}", expected="8 or 16")
+    data = _quantize(_check_pixels(path, pixels), bits)
+    if data.shape[2] == 3:
+        data = data[:, :, ::-1]
+    elif data.shape[2] == 4:
+        data = data[:, :, [2, 1, 0, 3]]
+    else:
+        data = data[:, :, 0]
+    ok, encoded = cv2.imencode(".png", np.ascontiguousarray(data))
+    if not ok:
+        raise InputError(path, "OpenCV failed to encode the PNG", expected="writable pixels")
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    encoded.tofile(str(path))
+
+
+def write_jpeg(path: str | Path, pixels: np.ndarray, quality: int = 95) -> None:
+    """Write ENCODED [0, 1] pixels (HxW or HxWxC, C = 1/3; alpha is dropped) as an 8-bit JPEG via Pillow."""
+    from PIL import Image as PILImage
+
+    data = _quantize(_check_pixels(path, pixels), 8)
+    if data.shape[2] == 4:
+        data = data[:, :, :3]
+    im = PILImage.fromarray(data[:, :, 0] if data.shape[2] == 1 else data, "L" if data.shape[2] == 1 else "RGB")
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    im.save(str(path), format="JPEG", quality=int(quality))
+
+
+def resize_bilinear(pixels: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Bilinear resize to (height, width) with pixel centres aligned (cv2 INTER_LINEAR); keeps the channel axis."""
+    pixels = np.asarray(pixels)
+    had_channel_axis = pixels.ndim == 3
+    out = cv2.resize(pixels, (int(width), int(height)), interpolation=cv2.INTER_LINEAR)
+    if had_channel_axis and out.ndim == 2:
+        out = out[:, :, None]
+    return out

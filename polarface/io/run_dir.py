@@ -1,0 +1,163 @@
+"""The run directory (spec, "Reconstruction outputs"): textures, material.json and the mesh.
+
+Textures are HxWxC numpy images with row 0 = v = 1. EXR is the primary form (linear; the normal map
+raw tangent-space xyz in [-1, 1]); 16-bit PNG previews are written beside them (albedo sRGB-encoded,
+specular gain linear, normal (n + 1) / 2).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from polarface.errors import InputError
+from polarface.geometry.mesh import Mesh
+from polarface.io.colour import linear_to_srgb, srgb_to_linear
+from polarface.io.images import read_image, write_exr, write_png
+from polarface.io.meshes import write_mtl, write_obj
+
+MATERIAL_FORMAT = "polarface-material/1"
+TEXTURE_CHANNELS = {"diffuse_albedo": 3, "specular_gain": 1, "normal": 3, "ambient": 3}
+
+
+@dataclass(frozen=True)
+class MaterialFile:
+    roughness_blend: float = 0.5
+    lobe_exponents: tuple[float, float] = (12.0, 48.0)
+    lobes_normalized: bool = True
+    f0: float = 0.04
+    diffuse_scale_parallel: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    light_intensity: float = 10.0
+    scene_scale: float = 1.0
+    texture_resolution: int = 0
+    format: str = field(default=MATERIAL_FORMAT)
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["lobe_exponents"] = list(self.lobe_exponents)
+        d["diffuse_scale_parallel"] = list(self.diffuse_scale_parallel)
+        return {"format": d.pop("format"), **d}
+
+
+def read_material(path: Path) -> MaterialFile:
+    if not path.is_file():
+        raise InputError(path, "file not found", expected="material.json of a run directory")
+    try:
+        d = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise InputError(path, f"not valid JSON: {e}") from None
+    if not isinstance(d, dict) or d.get("format") != MATERIAL_FORMAT:
+        raise InputError(path, f"format is {d.get('format') if isinstance(d, dict) else d!r}", key="format",
+                         expected=repr(MATERIAL_FORMAT))
+    default = MaterialFile()
+    out = {}
+    for key in ("roughness_blend", "f0", "light_intensity", "scene_scale", "texture_resolution"):
+        v = d.get(key, getattr(default, key))
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(path, f"{v!r} is not a finite number", key=key, expected="a number")
+        out[key] = v
+    if not 0.0 <= out["roughness_blend"] <= 1.0:
+        raise InputError(path, f"{out['roughness_blend']} is outside [0, 1]", key="roughness_blend")
+    if out["scene_scale"] <= 0 or out["light_intensity"] <= 0:
+        raise InputError(path, "must be > 0", key="scene_scale" if out["scene_scale"] <= 0 else "light_intensity")
+    for key, n in (("lobe_exponents", 2), ("diffuse_scale_parallel", 3)):
+        v = d.get(key, list(getattr(default, key)))
+        a = np.asarray(v, dtype=np.float64) if isinstance(v, list) else None
+        if a is None or a.shape != (n,) or not np.all(np.isfinite(a)):
+            raise InputError(path, f"{v!r} is not {n} numbers", key=key, expected=f"an array of {n} numbers")
+        out[key] = tuple(float(x) for x in a)
+    ln = d.get("lobes_normalized", True)
+    if not isinstance(ln, bool):
+        raise InputError(path, f"{ln!r} is not a boolean", key="lobes_normalized", expected="true or false")
+    out["lobes_normalized"] = ln
+    out["texture_resolution"] = int(out["texture_resolution"])
+    return MaterialFile(**out)
+
+
+def write_material(path: Path, material: MaterialFile) -> None:
+    path.write_text(json.dumps(material.to_json(), indent=2) + "\n")
+
+
+def write_textures(run_dir: Path, images: dict[str, np.ndarray]) -> None:
+    """Write the four maps as EXR (float32) plus 16-bit PNG previews into RUN_DIR/textures/."""
+    tdir = Path(run_dir) / "textures"
+    tdir.mkdir(parents=True, exist_ok=True)
+    for name, img in images.items():
+        img = np.asarray(img, dtype=np.float32)
+        write_exr(tdir / f"{name}.exr", img)
+        if name == "diffuse_albedo":
+            write_png(tdir / f"{name}.png", linear_to_srgb(img), bits=16)
+        elif name == "specular_gain":
+            write_png(tdir / f"{name}.png", img, bits=16)
+        elif name == "normal":
+            write_png(tdir / f"{name}.png", (img + 1.0) / 2.0, bits=16)
+
+
+def read_textures(run_dir: Path) -> dict[str, np.ndarray]:
+    """The four maps of a run directory (EXR preferred; 16-bit PNG accepted where no EXR is present)."""
+    tdir = Path(run_dir) / "textures"
+    out = {}
+    for name, channels in TEXTURE_CHANNELS.items():
+        exr, png = tdir / f"{name}.exr", tdir / f"{name}.png"
+        if exr.is_file():
+            img = read_image(exr).pixels
+        elif png.is_file():
+            img = read_image(png).pixels
+            if name == "diffuse_albedo":
+                img = srgb_to_linear(img[..., :3])
+            elif name == "normal":
+                img = img[..., :3] * 2.0 - 1.0
+            elif name == "ambient":
+                img = srgb_to_linear(img[..., :3])
+        elif name == "ambient":
+            continue  # optional: zero ambient
+        else:
+            raise InputError(exr, "texture not found", expected=f"textures/{name}.exr (or .png)")
+        if img.shape[-1] < channels:
+            img = np.repeat(img[..., :1], channels, axis=-1)
+        img = img[..., :channels].astype(np.float32)
+        if not np.all(np.isfinite(img)):
+            raise InputError(exr if exr.is_file() else png, "texture contains NaN or inf")
+        out[name] = img
+    shape = out["diffuse_albedo"].shape[:2]
+    if "ambient" not in out:
+        out["ambient"] = np.zeros((*shape, 3), np.float32)
+    for name, img in out.items():
+        if img.shape[:2] != shape:
+            raise InputError(tdir / f"{name}.exr", f"texture is {img.shape[1]}x{img.shape[0]}, the albedo is "
+                             f"{shape[1]}x{shape[0]}", expected="all textures the same size")
+    return out
+
+
+def write_mesh(run_dir: Path, mesh: Mesh, scene_scale: float) -> None:
+    """mesh.obj + mesh.mtl in the capture's world units (positions / scene_scale)."""
+    run_dir = Path(run_dir)
+    f = mesh.faces
+    write_obj(run_dir / "mesh.obj", mesh.positions / scene_scale, f, mesh.uvs[f], mesh.normals[f],
+              mtl_name="mesh.mtl", material_name="skin")
+    write_mtl(run_dir / "mesh.mtl", "skin", {
+        "diffuse": "textures/diffuse_albedo.png", "specular": "textures/specular_gain.png",
+        "normal": "textures/normal.png"})
+
+
+@dataclass(frozen=True)
+class RunDir:
+    path: Path
+    material: MaterialFile
+    textures: dict[str, np.ndarray]
+    mesh_path: Path
+
+
+def read_run_dir(path: str | Path) -> RunDir:
+    path = Path(path)
+    if not path.is_dir():
+        raise InputError(path, "run directory not found", expected="a folder with textures/, material.json, mesh.obj")
+    material = read_material(path / "material.json")
+    mesh_path = path / "mesh.obj"
+    if not mesh_path.is_file():
+        raise InputError(mesh_path, "file not found", expected="the run's mesh (mesh.obj)")
+    return RunDir(path, material, read_textures(path), mesh_path)

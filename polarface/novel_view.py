@@ -1,0 +1,100 @@
+"""Rendering whole frames from a run directory: render requests, synthetic captures, evaluation.
+
+Every pixel centre is ray-cast; pixels that see the mesh are decoded and shaded by the one renderer
+(`polarface.render.render`); a shadow ray per pixel is traced when the light is not at the camera.
+Background pixels are 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from polarface.capture.frame_images import load_attenuation
+from polarface.capture.manifest import Frame
+from polarface.geometry.gbuffer import FrameTable, MeshTensors, decode
+from polarface.geometry.mesh import Mesh, build_mesh
+from polarface.geometry.raycast import EmbreeCaster
+from polarface.geometry.records import CastOptions, Records, build_frame_records, cast_frame, shadowed
+from polarface.io.meshes import load_mesh
+from polarface.io.run_dir import RunDir
+from polarface.render import Lighting, render
+from polarface.shading.brdf import Material
+from polarface.textures.texture_set import TextureSet
+
+RENDER_CAST = CastOptions(silhouette_band=0, min_cos=-2.0, drop_shadowed=False)
+
+
+@dataclass
+class Scene:
+    """What rendering needs, resident on one device."""
+
+    mesh: Mesh
+    mesh_t: MeshTensors
+    caster: EmbreeCaster
+    textures: TextureSet
+    material: Material
+    diffuse_scale_parallel: torch.Tensor
+    light_intensity: float
+    device: torch.device
+
+    def lighting(self, intensity: float, color: np.ndarray) -> Lighting:
+        rgb = torch.as_tensor(np.asarray(color) * intensity, dtype=torch.float32, device=self.device)
+        return Lighting(rgb, self.diffuse_scale_parallel.to(self.device))
+
+
+def scene_from_run(run: RunDir, device="cpu", mesh: Mesh | None = None) -> Scene:
+    m = run.material
+    mesh = mesh if mesh is not None else build_mesh(load_mesh(run.mesh_path)).scaled(m.scene_scale)
+    device = torch.device(device)
+    return Scene(
+        mesh=mesh, mesh_t=MeshTensors.from_mesh(mesh, device), caster=EmbreeCaster(mesh.positions, mesh.faces),
+        textures=TextureSet.from_images(run.textures, device),
+        material=Material(m.roughness_blend, tuple(m.lobe_exponents), m.lobes_normalized, m.f0),
+        diffuse_scale_parallel=torch.tensor(m.diffuse_scale_parallel, dtype=torch.float32, device=device),
+        light_intensity=m.light_intensity, device=device,
+    )
+
+
+@dataclass(frozen=True)
+class FrameRender:
+    image: np.ndarray  # (H,W,3) float32 linear
+    mask: np.ndarray  # (H,W) bool: pixel sees the mesh
+    diffuse_only: np.ndarray | None = None
+
+
+def render_frame(scene: Scene, frame: Frame, *, light_intensity: float, light_color: np.ndarray,
+                 filtering: str = "trilinear", chunk: int = 1 << 20, use_attenuation: bool = True) -> FrameRender:
+    """Render one frame (its camera, polarization, exposure, attenuation and light position)."""
+    cam = frame.camera
+    w, h = cam.intrinsics.width, cam.intrinsics.height
+    hits = cast_frame(scene.caster, cam)
+    atten = load_attenuation(frame) if use_attenuation else None
+    rec_np = build_frame_records(scene.caster, scene.mesh, cam, frame.light_position, 0, attenuation=atten,
+                                 options=RENDER_CAST, hits=hits)
+    colocated = np.linalg.norm(frame.light_position - cam.centre) < 1e-9
+    dev = scene.device
+    table = FrameTable(
+        centre=torch.as_tensor(cam.centre[None], device=dev),
+        light_position=torch.as_tensor(frame.light_position[None], device=dev),
+        exposure=torch.tensor([frame.exposure], device=dev, dtype=torch.float64),
+        parallel=torch.tensor([frame.polarization == "parallel"], device=dev),
+    )
+    lighting = scene.lighting(light_intensity, light_color)
+    image = np.zeros((h * w, 3), np.float32)
+    for s in range(0, len(rec_np), chunk):
+        part = rec_np[s:s + chunk]
+        vis = None
+        if not colocated:
+            gb0 = decode(Records.from_numpy(part).to(dev), scene.mesh_t, table)
+            occ = shadowed(scene.caster, gb0.position.double().cpu().numpy(), gb0.normal.double().cpu().numpy(),
+                           frame.light_position)
+            vis = torch.as_tensor(~occ, device=dev)
+        with torch.no_grad():
+            gb = decode(Records.from_numpy(part).to(dev), scene.mesh_t, table)
+            out = render(scene.textures, gb, scene.material, lighting, filtering=filtering, visibility=vis)
+        image[part["pixel"]] = out.value.float().cpu().numpy()
+    return FrameRender(image.reshape(h, w, 3), hits.hit)

@@ -1,0 +1,65 @@
+"""Observation records for a whole capture: each frame ray-cast once, its pixels decoded to linear
+colour and stored as compact records (optionally cached on disk, one .npy per frame)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from polarface.capture.capture import Capture
+from polarface.capture.frame_images import load_attenuation, load_frame_image, load_mask
+from polarface.geometry.raycast import EmbreeCaster
+from polarface.geometry.records import RECORD_DTYPE, CastOptions, Records, build_frame_records
+
+
+def _cache_key(capture: Capture, index: int, options: CastOptions, use_attenuation: bool) -> str:
+    f = capture.frames[index]
+    payload = json.dumps({
+        "file": str(f.file_path), "mtime": f.file_path.stat().st_mtime_ns if f.file_path.exists() else 0,
+        "c2w": np.round(f.camera.c2w, 10).tolist(), "light": np.round(f.light_position, 10).tolist(),
+        "opts": asdict(options), "atten": use_attenuation, "mask": str(f.mask_path),
+        "mesh": [capture.mesh.n_vertices, capture.mesh.n_faces, float(capture.mesh.positions.sum())],
+        "version": RECORD_DTYPE.descr.__repr__(),
+    }, sort_keys=True)
+    return hashlib.sha1(payload.encode()).hexdigest()[:16]
+
+
+def frame_records(capture: Capture, caster: EmbreeCaster, index: int, options: CastOptions,
+                  use_attenuation: bool = True) -> np.ndarray:
+    """Records of one frame of the capture (structured array)."""
+    f = capture.frames[index]
+    return build_frame_records(
+        caster, capture.mesh, f.camera, f.light_position, index,
+        image=load_frame_image(capture.manifest, f), mask=load_mask(f),
+        attenuation=load_attenuation(f) if use_attenuation else None, options=options)
+
+
+def build_observations(capture: Capture, frame_ids: list[int], options: CastOptions = CastOptions(), *,
+                       use_attenuation: bool = True, cache_dir: Path | None = None, progress: bool = True,
+                       caster: EmbreeCaster | None = None) -> Records:
+    """Records of the given frames, concatenated. With `cache_dir`, each frame's records are kept as
+    `<cache_dir>/<frame>-<key>.npy` and reused when nothing that produced them has changed."""
+    caster = caster or EmbreeCaster(capture.mesh.positions, capture.mesh.faces)
+    parts = []
+    if cache_dir is not None:
+        cache_dir = Path(cache_dir)
+        cache_dir.mkdir(parents=True, exist_ok=True)
+    for i in tqdm(frame_ids, desc="ray-casting frames", unit="frame", disable=not progress, leave=False):
+        rec = None
+        if cache_dir is not None:
+            cf = cache_dir / f"{i:05d}-{_cache_key(capture, i, options, use_attenuation)}.npy"
+            if cf.exists():
+                rec = np.load(cf)
+        if rec is None:
+            rec = frame_records(capture, caster, i, options, use_attenuation)
+            if cache_dir is not None:
+                tmp = cf.with_suffix(".tmp.npy")
+                np.save(tmp, rec)
+                tmp.replace(cf)
+        parts.append(rec)
+    return Records.from_numpy(np.concatenate(parts) if parts else np.zeros(0, RECORD_DTYPE))
