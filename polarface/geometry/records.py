@@ -254,3 +254,13 @@ class Records:
         q = self.bary.to(torch.int32) & 0xFFFF
         b = q.to(dtype) / BARY_SCALE
         return b[:, 0], b[:, 1]
+
+
+def count_hits(caster: EmbreeCaster, camera: Camera, stride: int = 1) -> int:
+    """How many pixels of the frame see the mesh; with stride > 1 every stride-th pixel centre in x and
+    y is cast and the count scaled up (an estimate)."""
+    w, h = camera.intrinsics.width, camera.intrinsics.height
+    ys, xs = np.mgrid[0:h:stride, 0:w:stride]
+    d = _rays(camera, xs.reshape(-1) + 0.5, ys.reshape(-1) + 0.5)
+    hits = caster.intersect(np.broadcast_to(camera.centre, d.shape), d)
+    return int(round(hits.hit.sum() * (w * h) / max(d.shape[0], 1)))

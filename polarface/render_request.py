@@ -1,0 +1,34 @@
+"""`polarface render`: every frame of a render request rendered from a run directory to
+DIR/<stem>.exr (linear), DIR/<stem>.png (sRGB preview) and DIR/<stem>_mask.png."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from polarface.capture.manifest import load_manifest
+from polarface.io.colour import linear_to_srgb
+from polarface.io.images import write_exr, write_png
+from polarface.io.run_dir import read_run_dir
+from polarface.novel_view import render_frame, scene_from_run
+
+
+def render_request(run_dir, cameras, out, *, device="cpu", progress=True, filtering="trilinear") -> list[Path]:
+    run = read_run_dir(run_dir)
+    manifest = load_manifest(cameras, scene_scale=run.material.scene_scale, require_files=False)
+    scene = scene_from_run(run, device)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    intensity = manifest.light_intensity(default=run.material.light_intensity)
+    written = []
+    for frame in tqdm(manifest.frames, desc="rendering", unit="frame", disable=not progress):
+        r = render_frame(scene, frame, light_intensity=intensity, light_color=manifest.light.color,
+                         filtering=filtering)
+        stem = out / frame.stem
+        write_exr(stem.with_suffix(".exr"), r.image)
+        write_png(stem.with_suffix(".png"), linear_to_srgb(np.clip(r.image, 0.0, 1.0)), bits=8)
+        write_png(out / f"{frame.stem}_mask.png", r.mask.astype(np.float32), bits=8)
+        written.append(stem.with_suffix(".exr"))
+    return written
