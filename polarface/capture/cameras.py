@@ -8,6 +8,7 @@ pixel centres at integer + 0.5 with the origin at the top-left corner of the ima
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -104,6 +105,55 @@ def pixel_directions_camera(intr: Intrinsics, px: np.ndarray, py: np.ndarray) ->
     if intr.distorted:
         xd, yd = undistort(xd, yd, intr.dist)
     return np.stack([xd, yd, np.ones_like(xd)], axis=-1)
+
+
+@lru_cache(maxsize=4)
+def _undistortion_lattice(intr: Intrinsics, step: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Undistorted normalized coordinates of the pixel centres of a (h+1) x (w+1) grid (one extra row
+    and column for ray differentials), exact (Newton) on a lattice every `step` pixels and bilinearly
+    interpolated in between. The undistortion map is smooth, so the interpolation error is far below
+    a thousandth of a pixel for phone-like distortion (tests compare with the exact per-pixel path)."""
+    w, h = intr.width + 1, intr.height + 1
+    gx = np.arange(0, w + step, step, dtype=np.float64)
+    gy = np.arange(0, h + step, step, dtype=np.float64)
+    px, py = np.meshgrid(gx + 0.5, gy + 0.5)
+    xd, yd = (px - intr.cx) / intr.fx, (py - intr.cy) / intr.fy
+    xn, yn = undistort(xd, yd, intr.dist)
+    # Bilinear interpolation from the lattice to every pixel (separable: rows then columns).
+    fx = np.arange(w) / step
+    fy = np.arange(h) / step
+    ix, iy = np.minimum(fx.astype(int), len(gx) - 2), np.minimum(fy.astype(int), len(gy) - 2)
+    tx, ty = (fx - ix)[None, :], (fy - iy)[:, None]
+
+    def interp(a):
+        a_rows = a[iy] * (1 - ty) + a[iy + 1] * ty
+        return (a_rows[:, ix] * (1 - tx) + a_rows[:, ix + 1] * tx).astype(np.float32)
+
+    return interp(xn), interp(yn)
+
+
+@lru_cache(maxsize=2)
+def camera_directions(intr: Intrinsics) -> np.ndarray:
+    """Camera-frame (OpenCV) unit ray directions (h+1, w+1, 3) float32 through the pixel centres of
+    x = 0..w, y = 0..h (distortion applied), cached per intrinsics."""
+    if intr.distorted:
+        xn, yn = _undistortion_lattice(intr)
+    else:
+        xn = ((np.arange(intr.width + 1, dtype=np.float32) + 0.5 - intr.cx) / intr.fx)[None, :]
+        yn = ((np.arange(intr.height + 1, dtype=np.float32) + 0.5 - intr.cy) / intr.fy)[:, None]
+        xn, yn = np.broadcast_arrays(xn, yn)
+    d = np.stack([xn, yn, np.ones_like(xn)], axis=-1).astype(np.float32)
+    d /= np.sqrt(np.einsum("...i,...i->...", d, d))[..., None]
+    d.setflags(write=False)
+    return d
+
+
+def frame_directions(camera: Camera) -> np.ndarray:
+    """World-space unit ray directions (h+1, w+1, 3) float32 through the pixel centres (x + 0.5,
+    y + 0.5) of x = 0..w, y = 0..h: entry [y, x] is pixel (x, y)'s ray, [y, x+1] and [y+1, x] its
+    neighbours' (for ray differentials)."""
+    d = camera_directions(camera.intrinsics)
+    return d @ camera.rotation.T.astype(np.float32)
 
 
 def pixel_rays(camera: Camera, px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

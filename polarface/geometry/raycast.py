@@ -35,13 +35,14 @@ class EmbreeCaster:
 
     chunk = 1 << 18
 
-    def __init__(self, positions: np.ndarray, faces: np.ndarray) -> None:
+    def __init__(self, positions: np.ndarray, faces: np.ndarray, threads: int = 0) -> None:
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
         self._scene = rtcore_scene.EmbreeScene()
         self._mesh = TriangleMesh(self._scene, np.ascontiguousarray(positions[faces], dtype=np.float32))
-        self._pool = ThreadPoolExecutor(_threads())
+        self.threads = threads or _threads()
+        self._pool = ThreadPoolExecutor(self.threads)
 
     def _map(self, fn, n: int):
         starts = list(range(0, n, self.chunk))

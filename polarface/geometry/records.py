@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from scipy import ndimage
 
-from polarface.capture.cameras import Camera, pixel_directions_camera
+from polarface.capture.cameras import Camera, frame_directions
 from polarface.geometry.mesh import Mesh
 from polarface.geometry.raycast import EmbreeCaster
 
@@ -40,42 +40,53 @@ class CastOptions:
     rows_per_chunk: int = 0  # 0: chosen so that a chunk is ~1M rays
 
 
-def _pixel_grid(width: int, rows: slice) -> tuple[np.ndarray, np.ndarray]:
-    ys, xs = np.mgrid[rows, 0:width]
-    return xs.reshape(-1), ys.reshape(-1)
+@dataclass(frozen=True)
+class TriangleTables:
+    """Per-triangle constants for record building (float32 where precision allows)."""
+
+    normals: np.ndarray  # (F,3,3) corner normals
+    uvs: np.ndarray  # (F,3,2) corner uvs
+    ng: np.ndarray  # (F,3) geometric normal (unnormalized)
+    p0: np.ndarray  # (F,3) first corner
+    uv_jacobian: np.ndarray  # (F,2,3) d uv / d x for points in the triangle's plane
+
+    @classmethod
+    def from_mesh(cls, mesh: Mesh) -> "TriangleTables":
+        p = mesh.positions[mesh.faces]
+        t = mesh.uvs[mesh.faces]
+        e = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]], axis=2)  # (F,3,2)
+        dt = np.stack([t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]], axis=2)  # (F,2,2)
+        gram = np.einsum("fki,fkj->fij", e, e)
+        det = gram[:, 0, 0] * gram[:, 1, 1] - gram[:, 0, 1] ** 2
+        det = np.where(np.abs(det) < 1e-30, 1e-30, det)
+        inv = np.stack([np.stack([gram[:, 1, 1], -gram[:, 0, 1]], -1),
+                        np.stack([-gram[:, 0, 1], gram[:, 0, 0]], -1)], 1) / det[:, None, None]
+        jac = np.einsum("fij,fjk,flk->fil", dt, inv, e)  # T (E^T E)^-1 E^T
+        return cls(mesh.normals[mesh.faces].astype(np.float32), t.astype(np.float32),
+                   np.cross(e[..., 0], e[..., 1]), p[:, 0].copy(), jac.astype(np.float32))
 
 
-def _rays(camera: Camera, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-    d = pixel_directions_camera(camera.intrinsics, px, py) @ camera.rotation.T
-    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+def uv_footprint(tables: TriangleTables, tri: np.ndarray, origin: np.ndarray, d_c: np.ndarray,
+                 d_x: np.ndarray, d_y: np.ndarray) -> np.ndarray:
+    """uv footprint of pixels from ray differentials: the pixel's ray d_c and its neighbours' (one
+    pixel right, d_x; one down, d_y) are intersected with the plane of the hit triangle and the
+    offsets mapped to uv by the triangle's uv Jacobian; returns max(|d uv/dx|, |d uv/dy|) in uv
+    units per pixel."""
+    ng = tables.ng[tri]
+    q = np.einsum("ij,ij->i", tables.p0[tri] - origin, ng)
 
+    def hit(d):
+        dn = np.einsum("ij,ij->i", d, ng)
+        return (q / np.where(np.abs(dn) < 1e-20, 1e-20, dn))[:, None] * d
 
-def uv_footprint(mesh: Mesh, tri: np.ndarray, origin: np.ndarray, ray_dx: np.ndarray, ray_dy: np.ndarray, uv: np.ndarray):
-    """uv footprint of pixels from ray differentials: the neighbour rays (one pixel right, one pixel
-    down) are intersected with the plane of the hit triangle and mapped to uv; returns
-    max(|d uv/dx|, |d uv/dy|) in uv units per pixel."""
-    f = mesh.faces[tri]
-    p0, p1, p2 = (mesh.positions[f[:, k]] for k in range(3))
-    t0, t1, t2 = (mesh.uvs[f[:, k]] for k in range(3))
-    e1, e2 = p1 - p0, p2 - p0
-    ng = np.cross(e1, e2)
-    d00 = np.sum(e1 * e1, 1)
-    d01 = np.sum(e1 * e2, 1)
-    d11 = np.sum(e2 * e2, 1)
-    denom = d00 * d11 - d01 * d01
-    denom = np.where(np.abs(denom) < 1e-30, 1e-30, denom)
+    xc = hit(d_c.astype(np.float64))
+    jac = tables.uv_jacobian[tri]
     out = []
-    for d in (ray_dx, ray_dy):
-        dn = np.sum(d * ng, 1)
-        dn = np.where(np.abs(dn) < 1e-20, 1e-20, dn)
-        t = np.sum((p0 - origin) * ng, 1) / dn
-        v = origin + t[:, None] * d - p0
-        d20, d21 = np.sum(v * e1, 1), np.sum(v * e2, 1)
-        b1 = (d11 * d20 - d01 * d21) / denom
-        b2 = (d00 * d21 - d01 * d20) / denom
-        uvn = t0 + b1[:, None] * (t1 - t0) + b2[:, None] * (t2 - t0)
-        out.append(np.linalg.norm(uvn - uv, axis=1))
-    return np.maximum(out[0], out[1])
+    for d in (d_x, d_y):
+        delta = (hit(d.astype(np.float64)) - xc).astype(np.float32)
+        duv = np.einsum("fij,fj->fi", jac, delta)
+        out.append(np.einsum("ij,ij->i", duv, duv))
+    return np.sqrt(np.maximum(out[0], out[1]))
 
 
 def interpolate(mesh: Mesh, attr: np.ndarray, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
@@ -98,19 +109,21 @@ class FrameHits:
         return self.tri >= 0
 
 
-def cast_frame(caster: EmbreeCaster, camera: Camera, rows_per_chunk: int = 0) -> FrameHits:
+def cast_frame(caster: EmbreeCaster, camera: Camera, rows_per_chunk: int = 0,
+               directions: np.ndarray | None = None) -> FrameHits:
     """Ray-cast every pixel centre of a frame (distortion applied), in chunks of rows."""
     w, h = camera.intrinsics.width, camera.intrinsics.height
+    dirs = frame_directions(camera) if directions is None else directions
     rpc = rows_per_chunk or max(1, (1 << 20) // max(w, 1))
     tri = np.full((h, w), -1, np.int32)
     b1 = np.zeros((h, w), np.float32)
     b2 = np.zeros((h, w), np.float32)
     t = np.full((h, w), np.inf, np.float32)
+    centre = camera.centre.astype(np.float32)
     for y0 in range(0, h, rpc):
         rows = slice(y0, min(h, y0 + rpc))
-        px, py = _pixel_grid(w, rows)
-        d = _rays(camera, px + 0.5, py + 0.5)
-        hits = caster.intersect(np.broadcast_to(camera.centre, d.shape), d)
+        d = dirs[rows, :w].reshape(-1, 3)
+        hits = caster.intersect(np.broadcast_to(centre, d.shape), d)
         tri[rows] = hits.tri.reshape(-1, w)
         b1[rows] = hits.b1.reshape(-1, w)
         b2[rows] = hits.b2.reshape(-1, w)
@@ -141,7 +154,8 @@ def build_frame_records(
     intr = camera.intrinsics
     w, h = intr.width, intr.height
     rpc = options.rows_per_chunk or max(1, (1 << 20) // max(w, 1))
-    hits = hits if hits is not None else cast_frame(caster, camera, rpc)
+    dirs = frame_directions(camera)
+    hits = hits if hits is not None else cast_frame(caster, camera, rpc, dirs)
     usable = hits.hit
     if options.silhouette_band > 0:
         usable = ndimage.binary_erosion(usable, iterations=options.silhouette_band, border_value=0)
@@ -150,36 +164,31 @@ def build_frame_records(
     light_position = np.asarray(light_position, dtype=np.float64)
     centre = camera.centre
     colocated = np.linalg.norm(light_position - centre) < 1e-9
+    tables = TriangleTables.from_mesh(mesh)
+    py_all, px_all = np.nonzero(usable)
     chunks = []
-    for y0 in range(0, h, rpc):
-        rows = slice(y0, min(h, y0 + rpc))
-        sel = usable[rows].reshape(-1)
-        if not sel.any():
-            continue
-        px, py = _pixel_grid(w, rows)
-        px, py = px[sel], py[sel]
-        tri = hits.tri[py, px].astype(np.int64)
-        b1 = hits.b1[py, px].astype(np.float64).clip(0, 1)
-        b2 = hits.b2[py, px].astype(np.float64).clip(0, 1)
-        d = _rays(camera, px + 0.5, py + 0.5)
-        x = interpolate(mesh, mesh.positions, tri, b1, b2)
-        n = interpolate(mesh, mesh.normals, tri, b1, b2)
+    step = 1 << 20
+    for s in range(0, len(px_all), step):
+        px, py = px_all[s:s + step], py_all[s:s + step]
+        tri = hits.tri[py, px]
+        b1 = hits.b1[py, px].clip(0, 1)
+        b2 = hits.b2[py, px].clip(0, 1)
+        b = np.stack([1.0 - b1 - b2, b1, b2], axis=1)[:, :, None]
+        d = dirs[py, px]
+        n = (tables.normals[tri] * b).sum(1)
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
-        to_light = light_position - x
-        dist = np.linalg.norm(to_light, axis=1)
-        wi = to_light / np.maximum(dist, 1e-20)[:, None]
-        keep = np.sum(n * (-d), 1) > options.min_cos
-        keep &= np.sum(n * wi, 1) > options.min_cos
-        if options.drop_shadowed and not colocated and keep.any():
-            k = np.flatnonzero(keep)
-            keep[k[shadowed(caster, x[k], n[k], light_position)]] = False
+        keep = np.einsum("ij,ij->i", n, d) < -options.min_cos
+        if not colocated:  # (co-located: n.w_i = n.w_o, tested above)
+            x = centre + hits.t[py, px].astype(np.float64)[:, None] * d
+            to_light = light_position - x
+            keep &= np.einsum("ij,ij->i", n, to_light) > options.min_cos * np.linalg.norm(to_light, axis=1)
+            if options.drop_shadowed and keep.any():
+                k = np.flatnonzero(keep)
+                keep[k[shadowed(caster, x[k], n[k], light_position)]] = False
         if not keep.any():
             continue
-        tri, b1, b2, px, py, d = tri[keep], b1[keep], b2[keep], px[keep], py[keep], d[keep]
-        uv = interpolate(mesh, mesh.uvs, tri, b1, b2)
-        dx = _rays(camera, px + 1.5, py + 0.5)
-        dy = _rays(camera, px + 0.5, py + 1.5)
-        fp = uv_footprint(mesh, tri, np.broadcast_to(centre, d.shape), dx, dy, uv)
+        tri, b1, b2, px, py = tri[keep], b1[keep], b2[keep], px[keep], py[keep]
+        fp = uv_footprint(tables, tri, centre[None, :], dirs[py, px], dirs[py, px + 1], dirs[py + 1, px])
         rec = np.zeros(len(tri), RECORD_DTYPE)
         rec["pixel"] = py * w + px
         rec["tri"] = tri
@@ -260,7 +269,6 @@ def count_hits(caster: EmbreeCaster, camera: Camera, stride: int = 1) -> int:
     """How many pixels of the frame see the mesh; with stride > 1 every stride-th pixel centre in x and
     y is cast and the count scaled up (an estimate)."""
     w, h = camera.intrinsics.width, camera.intrinsics.height
-    ys, xs = np.mgrid[0:h:stride, 0:w:stride]
-    d = _rays(camera, xs.reshape(-1) + 0.5, ys.reshape(-1) + 0.5)
+    d = frame_directions(camera)[0:h:stride, 0:w:stride].reshape(-1, 3)
     hits = caster.intersect(np.broadcast_to(camera.centre, d.shape), d)
     return int(round(hits.hit.sum() * (w * h) / max(d.shape[0], 1)))
