@@ -22,6 +22,7 @@ class InputError(ValueError):
         expected: str | None = None,
     ) -> None:
         self.file = str(file)
+        self.detail = message
         self.key = key
         self.frame = frame
         self.expected = expected

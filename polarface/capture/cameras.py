@@ -108,11 +108,13 @@ def pixel_directions_camera(intr: Intrinsics, px: np.ndarray, py: np.ndarray) ->
 
 
 @lru_cache(maxsize=4)
-def _undistortion_lattice(intr: Intrinsics, step: int = 8) -> tuple[np.ndarray, np.ndarray]:
+def _undistortion_lattice(intr: Intrinsics, step: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """Undistorted normalized coordinates of the pixel centres of a (h+1) x (w+1) grid (one extra row
     and column for ray differentials), exact (Newton) on a lattice every `step` pixels and bilinearly
-    interpolated in between. The undistortion map is smooth, so the interpolation error is far below
-    a thousandth of a pixel for phone-like distortion (tests compare with the exact per-pixel path)."""
+    interpolated in between. The undistortion map is smooth, so the error falls with step^2: measured
+    with step 8, 3e-4 px on a 3840-px phone frame, 2e-3 px on the tiny synthetic preset, 0.02 px in
+    a deliberately extreme case (k1 = -0.08, 128 px, f = 100); step 4 divides these by about 4.
+    tests/test_raycast.py bounds it against the exact per-pixel path."""
     w, h = intr.width + 1, intr.height + 1
     gx = np.arange(0, w + step, step, dtype=np.float64)
     gy = np.arange(0, h + step, step, dtype=np.float64)

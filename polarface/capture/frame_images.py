@@ -35,8 +35,18 @@ def decode_colour(pixels: np.ndarray, is_float: bool, color_space: str, correcti
     return np.ascontiguousarray(rgb, dtype=np.float32)
 
 
+def _read(path: Path, frame: Frame, key: str):
+    try:
+        return read_image(path)
+    except InputError as e:
+        if e.frame is not None:
+            raise
+        raise InputError(path, e.detail, key=key, frame=frame.index,
+                         expected=e.expected) from None
+
+
 def load_frame_image(manifest: Manifest, frame: Frame) -> np.ndarray:
-    img = read_image(frame.file_path)
+    img = _read(frame.file_path, frame, "file_path")
     _check_size(frame.file_path, img.pixels, frame, "file_path")
     return decode_colour(img.pixels, img.is_float, manifest.color_space, manifest.color_correction)
 
@@ -44,7 +54,7 @@ def load_frame_image(manifest: Manifest, frame: Frame) -> np.ndarray:
 def load_mask(frame: Frame) -> np.ndarray | None:
     if frame.mask_path is None:
         return None
-    img = read_image(frame.mask_path)
+    img = _read(frame.mask_path, frame, "mask_path")
     _check_size(frame.mask_path, img.pixels, frame, "mask_path")
     return img.pixels[..., 0] > 0
 

@@ -74,7 +74,7 @@ def decode(records: Records, mesh: MeshTensors, frames: FrameTable) -> GBuffer:
     """Records (on the mesh's device) -> G-buffer in the mesh tensors' dtype."""
     dtype = mesh.positions.dtype
     tri = records.tri.long()
-    frame = records.frame.long()
+    frame = records.frame.long() & 0xFFFF  # uint16 frame ids held in int16 bits (as bary)
     b1, b2 = records.barycentrics(dtype)
     w = torch.stack([1.0 - b1 - b2, b1, b2], dim=-1)[..., None]  # (N,3,1)
     f = mesh.faces[tri]  # (N,3)

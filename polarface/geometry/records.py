@@ -151,6 +151,8 @@ def build_frame_records(
     are masked out, see the surface from behind or at n.omega <= min_cos, or (light away from the
     camera) are in shadow.
     """
+    if not 0 <= frame_id <= 0xFFFF:
+        raise ValueError(f"frame id {frame_id} does not fit a record (at most 65536 frames)")
     intr = camera.intrinsics
     w, h = intr.width, intr.height
     rpc = options.rows_per_chunk or max(1, (1 << 20) // max(w, 1))
