@@ -39,6 +39,34 @@ def cmd_render(a) -> None:
     print(f"rendered {len(written)} frame(s) to {a.out}")
 
 
+def cmd_reconstruct(a) -> None:
+    from polarface.config import make_config
+    from polarface.reconstruct import reconstruct
+
+    overrides = {"device": str(_device(a.device)), "seed": a.seed}
+    if a.resolution:
+        overrides["resolution"] = a.resolution
+    if a.max_iterations:
+        overrides["max_iterations"] = a.max_iterations
+    for flag in a.ablate or ():
+        from polarface.config import ABLATIONS
+
+        overrides.update(ABLATIONS[flag])
+    cfg = make_config(a.preset, **overrides)
+    metrics = reconstruct(a.capture, a.out, cfg, resume=a.resume, progress=not a.quiet)
+    print(f"run directory: {a.out} ({metrics['seconds_this_session']:.1f} s, peak RSS {metrics['peak_rss_mb']:.0f} MB)")
+
+
+def cmd_evaluate(a) -> None:
+    from polarface.eval.evaluate import evaluate_run, format_report
+
+    report = evaluate_run(a.run_dir, a.capture, out_dir=a.out, json_path=a.json, device=_device(a.device),
+                          requests=a.requests or (), progress=not a.quiet, filtering=a.filtering)
+    print(format_report(report))
+    out = a.out if a.out is not None else a.run_dir / "eval"
+    print(f"report: {a.json if a.json is not None else out / 'report.json'}; comparisons in {out}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="polarface", description=__doc__.splitlines()[0] if __doc__ else None)
     p.add_argument("--version", action="version", version="polarface " + __import__("polarface").__version__)
@@ -68,6 +96,33 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--filtering", choices=("trilinear", "bilinear"), default="trilinear")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_render)
+
+    s = sub.add_parser("reconstruct", help="fit textures to a capture (the paper's two-step coarse-to-fine optimization)")
+    s.add_argument("capture", type=Path)
+    s.add_argument("--out", type=Path, required=True, help="run directory to write")
+    s.add_argument("--preset", choices=("paper", "fast", "smoke"), default="paper")
+    s.add_argument("--resolution", type=int, default=0, help="final texture resolution (levels scale with it)")
+    s.add_argument("--max-iterations", type=int, default=0, help="per level (0: the preset's)")
+    s.add_argument("--device", default="cpu")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--resume", action="store_true", help="continue an interrupted run from its last checkpoint")
+    s.add_argument("--ablate", action="append", choices=("no_attenuation", "no_fresnel", "joint", "finest_only",
+                                                          "video_only", "photo_only"),
+                   help="switch off a part of the method (repeatable)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_reconstruct)
+
+    s = sub.add_parser("evaluate", help="score a run directory on a capture's held-out (split: val) frames")
+    s.add_argument("run_dir", type=Path)
+    s.add_argument("capture", type=Path, help="capture folder or capture.json")
+    s.add_argument("--json", type=Path, default=None, help="report path (default OUT/report.json)")
+    s.add_argument("--out", type=Path, default=None, help="folder for comparison PNGs (default RUN_DIR/eval)")
+    s.add_argument("--requests", type=Path, nargs="+", default=None, metavar="FILE",
+                   help="render requests (capture.json format) to render too, into OUT/requests/")
+    s.add_argument("--device", default="cpu")
+    s.add_argument("--filtering", choices=("trilinear", "bilinear"), default="trilinear")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_evaluate)
     return p
 
 

@@ -1,0 +1,107 @@
+"""Typed, frozen configuration of a reconstruction, with named presets. Building a config never
+touches the disk; the resolved config is saved into every run directory (config.json)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields, replace
+
+
+@dataclass(frozen=True)
+class ScheduleConfig:
+    """Coarse-to-fine levels and the per-level stopping rule (shared by both phases)."""
+
+    levels: tuple[int, ...] = (512, 1024, 2048, 4096)
+    max_iterations: int = 3000  # per level
+    min_iterations: int = 300  # per level, before the convergence rule may stop it
+    window: int = 100  # convergence: compare the mean loss of the last two windows ...
+    rel_tol: float = 2e-3  # ... stop when it fell by less than this fraction
+    lr0: float = 1e-3  # Adam learning rate at the start of every level
+    lr_decay: float = 1e-3  # lr = lr0 * 10^(-lr_decay * t), t the iteration within the level
+    batch_frames: int = 4
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    preset: str = "paper"
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    resolution: int = 4096  # final texture resolution (the last level)
+    seed: int = 0
+    device: str = "cpu"
+    filtering: str = "bilinear"  # texture lookups while fitting ("bilinear" at the level, or "trilinear")
+    silhouette_band: int = 3  # pixels this close to the mesh outline are not used
+    ambient_tv_weight: float = 0.05  # total variation on k_a (mean absolute finite difference)
+    ambient_l1_weight: float = 0.01  # L1 of k_a toward zero
+    init_albedo: float = 0.5
+    init_gain: float = 0.3
+    init_roughness_blend: float = 0.5
+    lobe_exponents: tuple[float, float] = (12.0, 48.0)
+    lobes_normalized: bool = True
+    f0: float = 0.04
+    checkpoint_minutes: float = 10.0
+    dilation_texels: int = 8  # textures are extended this far past UV-chart borders
+    # Ablations (the paper's Figs. 8-10): all True/False/"all" = the full method.
+    use_attenuation: bool = True  # False: M = 1
+    use_fresnel: bool = True  # False: no Fresnel factors in any term
+    two_step: bool = True  # False: one joint step over all maps and both polarizations
+    coarse_to_fine: bool = True  # False: finest level only, W = n.w (no mip selection)
+    frame_kinds: str = "all"  # "all" | "photo" | "video"
+
+    def levels(self) -> tuple[int, ...]:
+        """The texture resolutions actually fitted: the schedule's levels scaled so the last is
+        `resolution` (or just `resolution` without coarse-to-fine)."""
+        if not self.coarse_to_fine:
+            return (self.resolution,)
+        top = self.schedule.levels[-1]
+        return tuple(max(4, r * self.resolution // top) for r in self.schedule.levels)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict) -> "FitConfig":
+        d = dict(d)
+        sched = ScheduleConfig(**{k: tuple(v) if k == "levels" else v for k, v in d.pop("schedule").items()})
+        d["lobe_exponents"] = tuple(d["lobe_exponents"])
+        return cls(schedule=sched, **d)
+
+    def dumps(self) -> str:
+        return json.dumps(self.to_json(), indent=2)
+
+
+PRESETS: dict[str, FitConfig] = {
+    # The paper's schedule: 512 -> 4096, Adam lr0 = 1e-3 restarted per level, batches of 4 frames.
+    "paper": FitConfig(preset="paper"),
+    # CPU work on small captures: three levels ending at 1024, faster learning rate, shorter levels.
+    "fast": FitConfig(preset="fast", resolution=1024,
+                      schedule=ScheduleConfig(levels=(256, 512, 1024), max_iterations=600, min_iterations=150,
+                                              window=50, rel_tol=3e-3, lr0=5e-3, lr_decay=1e-3)),
+    # Tests and the demo on the tiny synthetic capture.
+    "smoke": FitConfig(preset="smoke", resolution=256,
+                       schedule=ScheduleConfig(levels=(64, 128, 256), max_iterations=400, min_iterations=100,
+                                               window=40, rel_tol=3e-3, lr0=1e-2, lr_decay=1.5e-3)),
+}
+
+
+ABLATIONS = {
+    "full": {},
+    "no_attenuation": {"use_attenuation": False},
+    "no_fresnel": {"use_fresnel": False},
+    "joint": {"two_step": False},
+    "finest_only": {"coarse_to_fine": False},
+    "video_only": {"frame_kinds": "video"},
+    "photo_only": {"frame_kinds": "photo"},
+}
+
+
+def make_config(preset: str = "paper", **overrides) -> FitConfig:
+    """A preset with overrides; schedule fields may be given flat (e.g. max_iterations=100)."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    cfg = PRESETS[preset]
+    sched_names = {f.name for f in fields(ScheduleConfig)}
+    sched = {k: v for k, v in overrides.items() if k in sched_names}
+    rest = {k: v for k, v in overrides.items() if k not in sched_names}
+    if sched:
+        cfg = replace(cfg, schedule=replace(cfg.schedule, **sched))
+    return replace(cfg, **rest)

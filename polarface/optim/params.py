@@ -1,0 +1,72 @@
+"""The optimizer's variables, separate from the renderer's inputs: texture maps at the current level
+plus the global roughness blend and the parallel-filter diffuse scale. Values are kept in their valid
+ranges by projection after every step (albedo, gain, ambient >= 0; unit normals with z > 0;
+alpha in [0, 1]; diffuse scale >= 0)."""
+
+from __future__ import annotations
+
+import torch
+
+from polarface.render import Lighting
+from polarface.shading.brdf import Material
+from polarface.textures.resize import normalize_normal_map, resize_texture
+from polarface.textures.texture_set import TextureSet
+
+TEXTURE_NAMES = ("diffuse_albedo", "specular_gain", "normal", "ambient")
+GLOBAL_NAMES = ("roughness_blend", "diffuse_scale_parallel")
+
+
+class FitVariables:
+    """Named tensors; those listed in `trainable` are leaves with gradients."""
+
+    def __init__(self, tensors: dict[str, torch.Tensor]) -> None:
+        self.tensors = {k: v.detach().clone() for k, v in tensors.items()}
+        self.trainable: tuple[str, ...] = ()
+
+    @classmethod
+    def initial(cls, resolution: int, *, albedo: float, gain: float, roughness_blend: float,
+                device, dtype=torch.float32) -> "FitVariables":
+        init = TextureSet.constant(resolution, albedo=albedo, gain=gain, ambient=0.0, device=device, dtype=dtype)
+        t = dict(init.maps())
+        t["roughness_blend"] = torch.tensor(roughness_blend, device=device, dtype=dtype)
+        t["diffuse_scale_parallel"] = torch.ones(3, device=device, dtype=dtype)
+        return cls(t)
+
+    def set_trainable(self, names: tuple[str, ...]) -> list[torch.Tensor]:
+        self.trainable = names
+        for k, v in self.tensors.items():
+            v.requires_grad_(k in names)
+        return [self.tensors[k] for k in names]
+
+    def resize(self, names: tuple[str, ...], resolution: int) -> None:
+        """Resample the named maps to the level's resolution (normals renormalized)."""
+        for k in names:
+            with torch.no_grad():
+                t = resize_texture(self.tensors[k].detach(), resolution)
+                if k == "normal":
+                    t = normalize_normal_map(t)
+            self.tensors[k] = t
+
+    @torch.no_grad()
+    def project(self) -> None:
+        t = self.tensors
+        for k in ("diffuse_albedo", "specular_gain", "ambient", "diffuse_scale_parallel"):
+            t[k].clamp_(min=0.0)
+        t["roughness_blend"].clamp_(0.0, 1.0)
+        t["normal"].copy_(normalize_normal_map(t["normal"]))
+
+    def textures(self) -> TextureSet:
+        return TextureSet(**{k: self.tensors[k] for k in TEXTURE_NAMES})
+
+    def material(self, lobe_exponents, lobes_normalized: bool, f0: float, use_fresnel: bool) -> Material:
+        return Material(self.tensors["roughness_blend"], tuple(lobe_exponents), lobes_normalized, f0, use_fresnel)
+
+    def lighting(self, light_rgb: torch.Tensor) -> Lighting:
+        return Lighting(light_rgb, self.tensors["diffuse_scale_parallel"])
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {k: v.detach().cpu().clone() for k, v in self.tensors.items()}
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, torch.Tensor], device) -> "FitVariables":
+        return cls({k: v.to(device) for k, v in state.items()})

@@ -1,0 +1,29 @@
+"""The two steps of the paper as data: which frames they use, which variables they train, which
+maps they resample per level. The fitting loop is the same for both."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from polarface.config import FitConfig
+
+
+@dataclass(frozen=True)
+class Phase:
+    name: str
+    polarizations: tuple[str, ...]  # frames used
+    trainable: tuple[str, ...]  # variables optimized
+    level_maps: tuple[str, ...]  # maps fitted coarse-to-fine (resampled to each level)
+
+
+def phases_for(cfg: FitConfig) -> tuple[Phase, ...]:
+    if not cfg.two_step:
+        maps = ("diffuse_albedo", "specular_gain", "normal", "ambient")
+        return (Phase("joint", ("cross", "parallel"), maps + ("roughness_blend", "diffuse_scale_parallel"), maps),)
+    return (
+        # Step 1: cross-polarized frames, f_s = 0: albedo, an initial normal map, ambient.
+        Phase("diffuse", ("cross",), ("diffuse_albedo", "normal", "ambient"), ("diffuse_albedo", "normal", "ambient")),
+        # Step 2: diffuse fixed; parallel-polarized frames: gain, alpha, the final normals, diffuse scale.
+        Phase("specular", ("parallel",), ("specular_gain", "normal", "roughness_blend", "diffuse_scale_parallel"),
+              ("specular_gain", "normal")),
+    )
