@@ -13,7 +13,7 @@ import plyfile
 import pytest
 
 from polarface.errors import InputError
-from polarface.io.meshes import RawMesh, load_mesh, write_mtl, write_obj
+from polarface.io.meshes import RawMesh, load_mesh, write_glb, write_mtl, write_obj
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "lee-perry-smith-head"
 
@@ -242,6 +242,44 @@ def test_obj_write_round_trip(tmp_path: Path) -> None:
     plain = load_mesh(tmp_path / "n.obj")
     assert plain.corner_normals is None and np.allclose(plain.corner_uvs, mesh.corner_uvs, atol=1e-6)
     assert "mtllib" not in (tmp_path / "n.obj").read_text()
+
+
+def test_glb_write_round_trip(tmp_path: Path) -> None:
+    """write_glb -> load_mesh gives back the same triangles, uvs and normals; TEXCOORD_0 is stored in
+    the glTF convention, vertices are split per unique corner, POSITION has min/max, indices uint32."""
+    _write_cube_obj(tmp_path / "cube.obj")
+    mesh = load_mesh(tmp_path / "cube.obj")
+    rng = np.random.default_rng(1)
+    positions = mesh.positions + rng.normal(size=mesh.positions.shape) * 1e-3
+    write_glb(tmp_path / "out" / "w.glb", positions, mesh.faces, mesh.corner_uvs, mesh.corner_normals)
+    back = load_mesh(tmp_path / "out" / "w.glb")
+    assert back.faces.shape == mesh.faces.shape
+    assert np.allclose(back.positions[back.faces], positions[mesh.faces], atol=1e-6, rtol=0)
+    assert np.allclose(back.corner_uvs, mesh.corner_uvs, atol=1e-6, rtol=0)
+    assert back.corner_normals is not None and np.allclose(back.corner_normals, mesh.corner_normals, atol=1e-6)
+    raw = load_mesh(tmp_path / "out" / "w.glb", gltf_flip_v=False)
+    assert np.allclose(raw.corner_uvs[..., 1], 1.0 - mesh.corner_uvs[..., 1], atol=1e-6)
+
+    data = (tmp_path / "out" / "w.glb").read_bytes()
+    magic, version, length = struct.unpack_from("<III", data, 0)
+    assert (magic, version, length) == (0x46546C67, 2, len(data))
+    js_len, js_type = struct.unpack_from("<II", data, 12)
+    assert js_type == 0x4E4F534A and js_len % 4 == 0
+    doc = json.loads(data[20:20 + js_len])
+    prim = doc["meshes"][0]["primitives"][0]
+    acc = doc["accessors"]
+    assert set(prim["attributes"]) == {"POSITION", "NORMAL", "TEXCOORD_0"}
+    assert acc[prim["indices"]]["componentType"] == 5125 and acc[prim["indices"]]["count"] == 36
+    pos_acc = acc[prim["attributes"]["POSITION"]]
+    assert pos_acc["count"] == 24  # 8 positions x 3 faces each, every corner its own uv
+    p32 = positions.astype(np.float32)
+    assert np.allclose(pos_acc["min"], p32.min(axis=0)) and np.allclose(pos_acc["max"], p32.max(axis=0))
+
+    # without normals: no NORMAL attribute, load_mesh reports none; exact cube positions
+    write_glb(tmp_path / "n.glb", mesh.positions, mesh.faces, mesh.corner_uvs, None)
+    plain = load_mesh(tmp_path / "n.glb")
+    assert plain.corner_normals is None
+    _assert_same_cube(plain)
 
 
 def test_write_mtl(tmp_path: Path) -> None:

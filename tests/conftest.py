@@ -1,0 +1,22 @@
+"""Shared pytest fixtures. (Several test modules add fixtures here: append, don't overwrite.)"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+# Before torch (and its OpenMP runtime) is loaded: idle OpenMP threads sleep instead of spinning.
+# On a 2-core machine with anything else running, spinning threads make the many small tensor ops
+# of rendering ~10x slower (the tiny synthetic capture: ~40 s instead of ~4 s).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def synthetic_tiny_capture(tmp_path_factory) -> Path:
+    """A noise-free synthetic capture (`tiny` preset, seed 0, 16-bit sRGB PNGs), written once per test
+    session; its ground-truth run directory is `<capture>/ground_truth`. Treat it as read-only."""
+    from polarface.capture.synth.synth import write_synthetic_capture
+
+    return write_synthetic_capture(tmp_path_factory.mktemp("synthetic_tiny") / "capture", "tiny", progress=False)
