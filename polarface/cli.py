@@ -67,6 +67,15 @@ def cmd_evaluate(a) -> None:
     print(f"report: {a.json if a.json is not None else out / 'report.json'}; comparisons in {out}")
 
 
+def cmd_demo(a) -> None:
+    from polarface.demo import format_summary, run_demo
+
+    summary = run_demo(a.out, device=str(_device(a.device)), progress=not a.quiet)
+    print(format_summary(summary))
+    print(f"outputs: {a.out}/capture (synthetic capture + ground truth), {a.out}/run (reconstruction), "
+          f"{a.out}/run/eval (held-out comparisons), {a.out}/demo.json")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="polarface", description=__doc__.splitlines()[0] if __doc__ else None)
     p.add_argument("--version", action="version", version="polarface " + __import__("polarface").__version__)
@@ -111,6 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="switch off a part of the method (repeatable)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_reconstruct)
+
+    s = sub.add_parser("demo", help="the built-in example: synthetic capture -> reconstruct -> evaluate -> table")
+    s.add_argument("out", type=Path, nargs="?", default=Path("polarface-demo"))
+    s.add_argument("--device", default="cpu")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("evaluate", help="score a run directory on a capture's held-out (split: val) frames")
     s.add_argument("run_dir", type=Path)

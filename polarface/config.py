@@ -28,7 +28,8 @@ class FitConfig:
     resolution: int = 4096  # final texture resolution (the last level)
     seed: int = 0
     device: str = "cpu"
-    filtering: str = "bilinear"  # texture lookups while fitting ("bilinear" at the level, or "trilinear")
+    filtering: str = "trilinear"  # texture lookups while fitting: "trilinear" (mip-mapped) or "bilinear"
+    gbuffer_cache_mb: float = 2048.0  # keep a level's records decoded (~113 B each) when they fit in this
     silhouette_band: int = 3  # pixels this close to the mesh outline are not used
     ambient_tv_weight: float = 0.05  # total variation on k_a (mean absolute finite difference)
     ambient_l1_weight: float = 0.01  # L1 of k_a toward zero
@@ -40,6 +41,7 @@ class FitConfig:
     f0: float = 0.04
     checkpoint_minutes: float = 10.0
     dilation_texels: int = 8  # textures are extended this far past UV-chart borders
+    coverage_min_evidence: float = 2.0  # coverage.png: texels with at least this sum of W at the last level
     # Ablations (the paper's Figs. 8-10): all True/False/"all" = the full method.
     use_attenuation: bool = True  # False: M = 1
     use_fresnel: bool = True  # False: no Fresnel factors in any term
@@ -78,8 +80,8 @@ PRESETS: dict[str, FitConfig] = {
                                               window=50, rel_tol=3e-3, lr0=5e-3, lr_decay=1e-3)),
     # Tests and the demo on the tiny synthetic capture.
     "smoke": FitConfig(preset="smoke", resolution=256,
-                       schedule=ScheduleConfig(levels=(64, 128, 256), max_iterations=400, min_iterations=100,
-                                               window=40, rel_tol=3e-3, lr0=1e-2, lr_decay=1.5e-3)),
+                       schedule=ScheduleConfig(levels=(64, 128, 256), max_iterations=800, min_iterations=300,
+                                               window=100, rel_tol=1e-3, lr0=1e-2, lr_decay=1.5e-3)),
 }
 
 

@@ -116,13 +116,11 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
             "level_state": {"iteration": ls.iteration, "history": ls.history, "optimizer": ls.optimizer,
                             "generator": ls.generator},
             "metrics": metrics, "total_iterations": total_iters,
-            "coverage": None if coverage is None else np.packbits(coverage), "coverage_shape":
-                None if coverage is None else coverage.shape})
+            "evidence": evidence})
 
-    coverage = None
-    if state is not None and state.get("coverage") is not None:
-        shape = tuple(state["coverage_shape"])
-        coverage = np.unpackbits(state["coverage"])[: shape[0] * shape[1]].reshape(shape).astype(bool)
+    evidence = None
+    if state is not None:
+        evidence = state.get("evidence")
     for pi, phase in enumerate(phases):
         if pi < start_phase:
             continue
@@ -149,7 +147,7 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
             if not resumed_mid:
                 variables.resize(phase.level_maps, res)
                 lstate = LevelState()
-            data = level_data(records, res, cfg.coarse_to_fine, mesh_t, frames_t)
+            data = level_data(records, res, cfg.coarse_to_fine, mesh_t, frames_t, cfg.gbuffer_cache_mb)
 
             def stop_check():
                 nonlocal total_iters
@@ -168,15 +166,16 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
                      result.records, result.seconds)
             lstate = LevelState()
             if li == len(levels) - 1:
-                cov = data.coverage.cpu().numpy()
-                coverage = cov if coverage is None else coverage | cov
+                ev = data.evidence.cpu().numpy()
+                evidence = ev if evidence is None else np.minimum(evidence, ev)
+            del data
             nxt = (pi, li + 1) if li + 1 < len(levels) else (pi + 1, 0)
             save(*nxt, lstate)
         metrics["phases"][pi]["seconds"] = time.perf_counter() - t_phase
         start_level = 0
         del records
 
-    _write_outputs(capture, out, cfg, variables, coverage)
+    _write_outputs(capture, out, cfg, variables, evidence)
     metrics.update({
         "seconds_this_session": time.perf_counter() - t_start,
         "peak_rss_mb": _peak_rss_mb(),
@@ -190,14 +189,20 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
     return metrics
 
 
-def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVariables, coverage: np.ndarray):
+def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVariables, evidence: np.ndarray):
+    """Textures (dilated past the UV charts), coverage, material, mesh. `evidence` is the per-texel sum
+    of W at the final level (the minimum over the steps); coverage.png marks texels with at least
+    cfg.coverage_min_evidence of it."""
     tex = variables.textures().to_images()
     charts = chart_mask(capture.mesh.uvs[capture.mesh.faces], cfg.resolution)
     tex = {k: dilate_texture(v, charts, cfg.dilation_texels) for k, v in tex.items()}
     write_textures(out, tex)
     from polarface.io.images import write_png
 
-    write_png(out / "textures" / "coverage.png", coverage.astype(np.float32), bits=8)
+    from polarface.io.images import write_exr
+
+    write_exr(out / "textures" / "evidence.exr", evidence.astype(np.float32))
+    write_png(out / "textures" / "coverage.png", (evidence >= cfg.coverage_min_evidence).astype(np.float32), bits=8)
     m = capture.manifest
     write_material(out / "material.json", MaterialFile(
         roughness_blend=float(variables.tensors["roughness_blend"].detach()), lobe_exponents=tuple(cfg.lobe_exponents),

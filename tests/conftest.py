@@ -20,3 +20,14 @@ def synthetic_tiny_capture(tmp_path_factory) -> Path:
     from polarface.capture.synth.synth import write_synthetic_capture
 
     return write_synthetic_capture(tmp_path_factory.mktemp("synthetic_tiny") / "capture", "tiny", progress=False)
+
+
+@pytest.fixture(scope="session")
+def smoke_run(synthetic_tiny_capture, tmp_path_factory) -> Path:
+    """`polarface reconstruct` of the tiny capture with the `smoke` preset, once per session."""
+    from polarface.config import make_config
+    from polarface.reconstruct import reconstruct
+
+    out = tmp_path_factory.mktemp("smoke_run") / "run"
+    reconstruct(synthetic_tiny_capture, out, make_config("smoke"), progress=False)
+    return out

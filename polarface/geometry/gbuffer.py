@@ -11,8 +11,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+
 from polarface.geometry.mesh import Mesh
 from polarface.geometry.records import Records
+from polarface.vectors import unit
 
 
 @dataclass(frozen=True)
@@ -65,9 +67,19 @@ class GBuffer:
     def __len__(self) -> int:
         return int(self.uv.shape[0])
 
+    def select(self, idx: torch.Tensor) -> "GBuffer":
+        return GBuffer(**{k: getattr(self, k)[idx] for k in self.__dataclass_fields__})
 
-def _unit(v: torch.Tensor) -> torch.Tensor:
-    return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-20)
+    @staticmethod
+    def cat(parts: list["GBuffer"]) -> "GBuffer":
+        return GBuffer(**{k: torch.cat([getattr(p, k) for p in parts]) for k in GBuffer.__dataclass_fields__})
+
+    @property
+    def nbytes(self) -> int:
+        return sum(getattr(self, k).element_size() * getattr(self, k).numel() for k in self.__dataclass_fields__)
+
+
+GBUFFER_BYTES_PER_RECORD = 4 * 24 + 1 + 8 + 8  # float32 fields + parallel + pixel + frame
 
 
 def decode(records: Records, mesh: MeshTensors, frames: FrameTable) -> GBuffer:
@@ -83,14 +95,14 @@ def decode(records: Records, mesh: MeshTensors, frames: FrameTable) -> GBuffer:
         return (attr[f] * w).sum(dim=1)
 
     pos = interp(mesh.positions)
-    normal = _unit(interp(mesh.normals))
+    normal = unit(interp(mesh.normals))
     tan4 = mesh.tangents[f]
     tangent = (tan4[..., :3] * w).sum(dim=1)
     sign = torch.where(tan4[:, 0, 3:] < 0, -1.0, 1.0).to(dtype)
     to_light = frames.light_position.to(dtype)[frame] - pos
-    dist = to_light.norm(dim=-1, keepdim=True)
+    dist = (to_light * to_light).sum(-1, keepdim=True).sqrt()
     w_i = to_light / dist.clamp_min(1e-20)
-    w_o = _unit(frames.centre.to(dtype)[frame] - pos)
+    w_o = unit(frames.centre.to(dtype)[frame] - pos)
     scale = frames.exposure.to(dtype)[frame, None] * records.atten.to(dtype)[:, None]
     return GBuffer(
         uv=interp(mesh.uvs), position=pos, normal=normal, tangent=tangent, tangent_sign=sign,

@@ -12,7 +12,7 @@ import torch
 from tqdm import tqdm
 
 from polarface.config import FitConfig
-from polarface.geometry.gbuffer import FrameTable, MeshTensors, decode
+from polarface.geometry.gbuffer import GBUFFER_BYTES_PER_RECORD, FrameTable, GBuffer, MeshTensors, decode
 from polarface.geometry.records import Records
 from polarface.optim.losses import l1_toward_zero, total_variation, weighted_l1
 from polarface.optim.params import TEXTURE_NAMES, FitVariables
@@ -33,31 +33,46 @@ class LevelData:
     frame_ids: torch.Tensor  # (K,) frames with records at this level
     starts: torch.Tensor  # (K,) first record of each frame
     counts: torch.Tensor  # (K,)
-    coverage: torch.Tensor  # (R,R) bool: texels that a record's bilinear lookup touches
+    evidence: torch.Tensor  # (R,R) float: sum of W over the records' bilinear taps on each texel
+    gbuffer: GBuffer | None = None  # all records decoded, when they fit cfg.gbuffer_cache_mb
 
-    def batch(self, which: torch.Tensor) -> Records:
+    @property
+    def touched(self) -> torch.Tensor:
+        """(R,R) bool: texels some record's lookup reaches with non-zero weight."""
+        return self.evidence > 0
+
+    def batch(self, which: torch.Tensor, mesh: MeshTensors, frames: FrameTable) -> GBuffer:
+        """The decoded records of the frames at positions `which` (from the cache, or decoded now)."""
         idx = torch.cat([torch.arange(int(s), int(s) + int(c), device=self.records.tri.device)
                          for s, c in zip(self.starts[which], self.counts[which])])
-        return self.records.select(idx)
+        if self.gbuffer is not None:
+            return self.gbuffer.select(idx)
+        return decode(self.records.select(idx), mesh, frames)
 
 
-def texel_coverage(uv: torch.Tensor, resolution: int) -> torch.Tensor:
-    """(R,R) bool of the texels the bilinear lookups at uv (N,2) touch (row 0 = v = 1)."""
+def texel_weights(uv: torch.Tensor, weight: torch.Tensor, resolution: int) -> torch.Tensor:
+    """(R,R) sum over records of W times the record's bilinear tap weights (row 0 = v = 1): how much
+    evidence each texel gets at this level."""
     r = resolution
-    cov = torch.zeros(r * r, dtype=torch.bool, device=uv.device)
-    x = uv[:, 0] * r - 0.5
-    y = (1.0 - uv[:, 1]) * r - 0.5
-    x0, y0 = torch.floor(x).long(), torch.floor(y).long()
-    for dx in (0, 1):
-        for dy in (0, 1):
+    acc = torch.zeros(r * r, dtype=torch.float32, device=uv.device)
+    x = uv[:, 0].float() * r - 0.5
+    y = (1.0 - uv[:, 1].float()) * r - 0.5
+    x0, y0 = torch.floor(x), torch.floor(y)
+    fx, fy = x - x0, y - y0
+    x0, y0 = x0.long(), y0.long()
+    w = weight.reshape(-1).float()
+    for dx, wx in ((0, 1.0 - fx), (1, fx)):
+        for dy, wy in ((0, 1.0 - fy), (1, fy)):
             xi = (x0 + dx).clamp(0, r - 1)
             yi = (y0 + dy).clamp(0, r - 1)
-            cov[yi * r + xi] = True
-    return cov.view(r, r)
+            acc.index_add_(0, yi * r + xi, w * wx * wy)
+    return acc.view(r, r)
 
 
 def level_data(records: Records, resolution: int, mip_selection: bool, mesh: MeshTensors,
-               frames: FrameTable) -> LevelData:
+               frames: FrameTable, cache_mb: float = 0.0) -> LevelData:
+    """The level's records (weight can be > 0) sorted by frame, their per-texel evidence, and — when
+    they fit in `cache_mb` — their decoded G-buffer, so iterations skip decoding."""
     keep = usable_at_level(records.log2_footprint, resolution, mip_selection)
     rec = records.select(torch.nonzero(keep, as_tuple=True)[0])
     frame = rec.frame.long() & 0xFFFF
@@ -65,12 +80,18 @@ def level_data(records: Records, resolution: int, mip_selection: bool, mesh: Mes
     rec = rec.select(order)
     ids, counts = torch.unique_consecutive(frame[order], return_counts=True)
     starts = torch.cumsum(counts, 0) - counts
-    cov = torch.zeros(resolution, resolution, dtype=torch.bool, device=rec.tri.device)
+    evidence = torch.zeros(resolution, resolution, dtype=torch.float32, device=rec.tri.device)
+    keep_decoded = len(rec) * GBUFFER_BYTES_PER_RECORD <= cache_mb * 2**20
+    parts = []
     chunk = 1 << 21
     for s in range(0, len(rec), chunk):
-        part = rec.select(torch.arange(s, min(len(rec), s + chunk), device=rec.tri.device))
-        cov |= texel_coverage(decode(part, mesh, frames).uv, resolution)
-    return LevelData(rec, ids, starts, counts, cov)
+        gb = decode(rec.select(torch.arange(s, min(len(rec), s + chunk), device=rec.tri.device)), mesh, frames)
+        w = observation_weight(gb.normal, gb.w_o, gb.log2_footprint, resolution, mip_selection)
+        evidence += texel_weights(gb.uv, w, resolution)
+        if keep_decoded:
+            parts.append(gb)
+    cached = (GBuffer.cat(parts) if len(parts) > 1 else parts[0]) if keep_decoded and parts else None
+    return LevelData(rec, ids, starts, counts, evidence, cached)
 
 
 @dataclass
@@ -88,11 +109,12 @@ class LevelResult:
     resolution: int
     iterations: int
     seconds: float
-    final_loss: float
+    final_loss: float  # mean loss of the last convergence window
+    first_loss: float  # mean loss of the first convergence window
     converged: bool
     records: int
     frames: int
-    covered_texels: int
+    touched_texels: int
 
 
 def converged(history: list[float], cfg: FitConfig) -> bool:
@@ -121,7 +143,7 @@ def fit_level(variables: FitVariables, phase: Phase, data: LevelData, mesh: Mesh
     gen.manual_seed(seed)
     if state.generator is not None:
         gen.set_state(state.generator)
-    cover = data.coverage.to(variables.tensors["diffuse_albedo"].dtype)
+    cover = data.touched.to(variables.tensors["diffuse_albedo"].dtype)
     mip_sel = cfg.coarse_to_fine
     n_frames = len(data.frame_ids)
     t0 = time.perf_counter()
@@ -134,7 +156,7 @@ def fit_level(variables: FitVariables, phase: Phase, data: LevelData, mesh: Mesh
         for g in opt.param_groups:
             g["lr"] = sched.lr0 * 10.0 ** (-sched.lr_decay * t)
         which = torch.randperm(n_frames, generator=gen)[: sched.batch_frames]
-        gb = decode(data.batch(which.to(data.starts.device)), mesh, frames)
+        gb = data.batch(which.to(data.starts.device), mesh, frames)
         out = render(variables.textures(), gb,
                      variables.material(cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel),
                      variables.lighting(light_rgb), filtering=cfg.filtering)
@@ -160,14 +182,15 @@ def fit_level(variables: FitVariables, phase: Phase, data: LevelData, mesh: Mesh
         if t % 10 == 0:
             bar.set_postfix(loss=f"{value:.5f}")
         done = converged(state.history, cfg)
+        if stop_check is not None:  # may raise FitInterrupted, as if killed before the next checkpoint
+            stop_check()
         state.optimizer, state.generator = None, None
-        if checkpoint is not None and time.monotonic() - last_ckpt > 60.0 * cfg.checkpoint_minutes:
+        if checkpoint is not None and time.monotonic() - last_ckpt >= 60.0 * cfg.checkpoint_minutes:
             state.optimizer, state.generator = opt.state_dict(), gen.get_state()
             checkpoint(state)
             last_ckpt = time.monotonic()
-        if stop_check is not None:
-            stop_check()
     bar.close()
-    window = state.history[-sched.window:] or [float("nan")]
-    return LevelResult(resolution, state.iteration, time.perf_counter() - t0, sum(window) / len(window),
-                       done, len(data.records), n_frames, int(data.coverage.sum()))
+    last = state.history[-sched.window:] or [float("nan")]
+    first = state.history[:sched.window] or [float("nan")]
+    return LevelResult(resolution, state.iteration, time.perf_counter() - t0, sum(last) / len(last),
+                       sum(first) / len(first), done, len(data.records), n_frames, int(data.touched.sum()))

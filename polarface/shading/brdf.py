@@ -24,11 +24,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
+
 from torch import Tensor
 
 from polarface.shading.diffuse import ambient, ashikhmin_shirley_diffuse, lambertian_diffuse
 from polarface.shading.specular import specular
+from polarface.vectors import unit
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,7 @@ def shade_cosines(n: Tensor, w_i: Tensor, w_o: Tensor) -> ShadingCosines:
         n, w_i, w_o: ``(...,3)`` unit vectors (shading normal, towards the light, towards the
             camera); they broadcast. Co-located (``w_i = w_o``): ``h = ω``, ``ω_o·h = 1``.
     """
-    h = F.normalize(w_i + w_o, dim=-1)
+    h = unit(w_i + w_o)
     return ShadingCosines(
         n_dot_i=_dot(n, w_i), n_dot_o=_dot(n, w_o), n_dot_h=_dot(n, h), o_dot_h=_dot(w_o, h)
     )

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
+
 from torch import Tensor
+
+from polarface.vectors import unit
 
 
 def apply_normal_map(
@@ -31,12 +33,12 @@ def apply_normal_map(
     Returns:
         the unit shading normal, ``(...,3)`` (broadcast shape of the inputs).
     """
-    n = F.normalize(normal, dim=-1)
-    t = F.normalize(tangent - (tangent * n).sum(dim=-1, keepdim=True) * n, dim=-1)
+    n = unit(normal)
+    t = unit(tangent - (tangent * n).sum(dim=-1, keepdim=True) * n)
     sign = torch.as_tensor(bitangent_sign, dtype=n.dtype, device=n.device)
     if sign.ndim == normal.ndim - 1:
         sign = sign.unsqueeze(-1)
     n, t = torch.broadcast_tensors(n, t)
     b = sign * torch.linalg.cross(n, t, dim=-1)
-    m = F.normalize(n_ts, dim=-1)
-    return F.normalize(m[..., 0:1] * t + m[..., 1:2] * b + m[..., 2:3] * n, dim=-1)
+    m = unit(n_ts)
+    return unit(m[..., 0:1] * t + m[..., 1:2] * b + m[..., 2:3] * n)
