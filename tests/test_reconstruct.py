@@ -5,8 +5,9 @@ resume = uninterrupted, clear errors.
 Tolerances (noise-free data, 256^2 ground truth, covered texels = evidence >= 2):
 - albedo PSNR >= 35 dB: a run that fits nothing (constant 0.5) scores ~9 dB, a blurred or biased fit
   ~25-30 dB; the smoke fit measured ~50 dB here.
-- mean normal error <= 3 deg: the ground-truth pores and wrinkles deviate ~5-10 deg from flat.
-- specular gain relative error <= 15 % where the true gain > 0.2 (a constant 0.3 gain scores ~45 %).
+- mean normal error <= 3 deg: a flat normal map is 5.4 deg off the ground truth's pores and wrinkles.
+- specular gain relative error <= 15 % where the true gain > 0.2 (the oily T-zone; a constant 0.3
+  gain scores ~32 %), and its correlation with the truth >= 0.8 over covered texels.
 - held-out PSNR >= 40 dB on every val frame group (co-located and novel light).
 """
 
@@ -41,6 +42,7 @@ def test_recovers_ground_truth_textures(smoke_run, synthetic_tiny_capture):
     assert s.albedo_psnr >= 35.0, s
     assert s.normal_mean_deg <= 3.0, s
     assert s.gain_rel_error <= 0.15, s
+    assert s.gain_correlation >= 0.8, s
     # The parallel-filter diffuse scale is recovered per channel (truth 0.93, 0.96, 1.0).
     np.testing.assert_allclose(r.material.diffuse_scale_parallel, g.material.diffuse_scale_parallel, atol=0.02)
 
@@ -54,7 +56,7 @@ def test_constant_textures_fail_the_same_tolerances(synthetic_tiny_capture, tmp_
             "normal": np.broadcast_to(np.array([0, 0, 1], np.float32), g.textures["normal"].shape).copy(),
             "ambient": np.zeros_like(g.textures["ambient"])}
     s = compare_textures(flat, g.textures, cov)
-    assert s.albedo_psnr < 35.0 and s.gain_rel_error > 0.15 and s.normal_mean_deg > 1.0
+    assert s.albedo_psnr < 35.0 and s.gain_rel_error > 0.15 and s.normal_mean_deg > 3.0
 
 
 def test_held_out_frames(smoke_run, synthetic_tiny_capture):

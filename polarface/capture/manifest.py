@@ -6,7 +6,6 @@ key. Keys the spec does not define (nerfstudio writes a few of its own) are repo
 
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from dataclasses import dataclass
@@ -16,6 +15,7 @@ import numpy as np
 
 from polarface.capture.cameras import Camera, Intrinsics, c2w_opengl_to_opencv
 from polarface.errors import InputError
+from polarface.io.json_file import read_json_object
 
 FORMAT = "polarface-capture/1"
 INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "k1", "k2", "k3", "p1", "p2")
@@ -182,14 +182,7 @@ def load_manifest(path: str | Path, *, scene_scale: float | None = None, mesh_la
     if path.is_dir():
         path = path / "capture.json"
     r = _Reader(path)
-    if not path.is_file():
-        raise InputError(path, "file not found", expected="a capture folder with capture.json, or its path")
-    try:
-        top = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise InputError(path, f"not valid JSON: {e}") from None
-    if not isinstance(top, dict):
-        r.fail("the manifest is not a JSON object", expected="an object with 'format' and 'frames'")
+    top = read_json_object(path, "a capture folder with capture.json (an object with 'format' and 'frames')")
     root = path.parent.resolve()
     fmt = top.get("format")
     if fmt != FORMAT:

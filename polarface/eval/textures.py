@@ -50,10 +50,122 @@ def compare_textures(run: dict[str, np.ndarray], gt: dict[str, np.ndarray], cove
     s, sg = run["specular_gain"][cov][:, 0], g["specular_gain"][cov][:, 0]
     sig = sg > gain_threshold
     rel = float(np.mean(np.abs(s[sig] - sg[sig]) / sg[sig])) if sig.any() else float("nan")
-    corr = float(np.corrcoef(s, sg)[0, 1]) if s.std() > 0 and sg.std() > 0 else float("nan")
+    corr = float(np.corrcoef(s, sg)[0, 1]) if np.ptp(s) > 0 and np.ptp(sg) > 0 else float("nan")
     return TextureScores(
         covered_fraction=float(cov.mean()),
         albedo_psnr=float(10 * np.log10(1.0 / max(mse, 1e-20))),
         albedo_mean_rel_error=float(np.mean(np.abs(a - ag) / np.maximum(ag, 1e-3))),
         normal_mean_deg=float(ang.mean()), normal_median_deg=float(np.median(ang)),
         gain_rel_error=rel, gain_correlation=corr)
+
+
+# --- Leakage and sharpness (benchmarks: the paper's Figs. 9 and 10) ------------------------------------
+
+
+@dataclass(frozen=True)
+class LeakageScores:
+    """How much of a ground-truth signal (e.g. the specular gain) shows up in the albedo's error."""
+
+    correlation: float  # Pearson correlation of the albedo's relative error with the signal (nan: constant signal)
+    slope: float  # least-squares slope: albedo relative error per unit of the signal
+    texels: int
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def leakage(albedo: np.ndarray, gt_albedo: np.ndarray, signal: np.ndarray, mask: np.ndarray,
+            highpass_sigma: float | None = None) -> LeakageScores:
+    """Leakage of `signal` into a recovered diffuse albedo (the "joint" ablation, paper Fig. 9).
+
+    The albedo's relative error per texel, e = mean over channels of (albedo − gt) / max(gt, 1e-3), is
+    compared with `signal` (HxW or HxWx1; typically the ground-truth specular gain k_s: where specular
+    light was explained by the diffuse map, the albedo is too bright where k_s is high) over the texels
+    of `mask`:
+
+        correlation = Pearson(e, signal),   slope = cov(e, signal) / var(signal)
+
+    0 for an albedo whose error does not follow the signal; > 0 when the albedo carries the signal.
+    With `highpass_sigma`, both e and the signal are first reduced to their detail (x − Gaussian_σ(x)),
+    so that slowly varying errors elsewhere in the fit (shading, attenuation) do not count, and the
+    mask is eroded by round(3σ) texels (the band's support). `gt_albedo` and `signal` are resampled
+    to the albedo's resolution.
+    """
+    r = albedo.shape[0]
+    g = _resample(np.asarray(gt_albedo, np.float32), r)
+    s = np.asarray(signal, np.float32)
+    s = _resample(s if s.ndim == 3 else s[..., None], r)[..., 0].astype(np.float64)
+    m = np.asarray(mask, bool)
+    e = np.mean((albedo.astype(np.float64) - g) / np.maximum(g, 1e-3), axis=-1)
+    if highpass_sigma:
+        e, s = highpass(e, highpass_sigma), highpass(s, highpass_sigma)
+        m = _erode(m, _radius(highpass_sigma))
+    ev, sv = e[m], s[m]
+    if ev.size < 2 or sv.std() == 0:
+        return LeakageScores(float("nan"), float("nan"), int(ev.size))
+    if ev.std() == 0:  # an error that does not vary follows no signal
+        return LeakageScores(0.0, 0.0, int(ev.size))
+    c = float(np.mean((ev - ev.mean()) * (sv - sv.mean())))
+    return LeakageScores(float(c / (ev.std() * sv.std())), float(c / sv.var()), int(ev.size))
+
+
+def _radius(sigma: float) -> int:
+    """Support of the Gaussian in `highpass` (truncated at 3σ), in texels."""
+    return max(1, int(3.0 * sigma + 0.5))
+
+
+def _erode(mask: np.ndarray, r: int) -> np.ndarray:
+    """Texels whose whole (2r+1)² square lies in the mask (the image border counts as outside)."""
+    from scipy import ndimage
+
+    return ndimage.binary_erosion(mask, structure=np.ones((3, 3), bool), iterations=r, border_value=0)
+
+
+def highpass(image: np.ndarray, sigma: float = 1.0) -> np.ndarray:
+    """The highest frequency band of an image, per channel: image − Gaussian_σ(image) (a difference of
+    Gaussians between σ = 0 and σ; the Gaussian truncated at 3σ, so a texel's band depends only on
+    texels within `round(3σ)` of it). HxW or HxWxC in, the same shape out (float64)."""
+    from scipy import ndimage
+
+    x = np.asarray(image, np.float64)
+    sig = (sigma, sigma) + (0,) * (x.ndim - 2)
+    return x - ndimage.gaussian_filter(x, sig, mode="nearest", truncate=_radius(sigma) / sigma)
+
+
+@dataclass(frozen=True)
+class SharpnessScores:
+    """The finest detail of a recovered map against the ground truth's, over the covered texels."""
+
+    energy_ratio: float  # Σ|H(run)|² / Σ|H(gt)|²: 1 = as much fine detail as the truth, < 1 blurrier, > 1 noisier
+    band_rel_error: float  # Σ|H(run) − H(gt)|² / Σ|H(gt)|²: 0 = the truth's detail, 1 = none of it (a blurred map)
+    texels: int
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def sharpness(image: np.ndarray, gt: np.ndarray, mask: np.ndarray, sigma: float = 1.0) -> SharpnessScores:
+    """How sharp a recovered map is (the coarse-to-fine ablations, paper Fig. 10).
+
+    Both maps (HxWxC; gt resampled to the image's resolution) are reduced to their highest frequency
+    band H(x) = x − Gaussian_σ(x) (`highpass`), and compared over `mask` eroded by round(3σ) texels
+    (so the band of every texel counted comes from covered texels only):
+
+        energy_ratio   = Σ |H(image)|² / Σ |H(gt)|²
+        band_rel_error = Σ |H(image) − H(gt)|² / Σ |H(gt)|²
+
+    A blurred copy of the truth scores energy_ratio → 0 and band_rel_error → 1; the truth itself 1
+    and 0. band_rel_error also counts detail that is there but wrong (noise, leaked shading). For a
+    normal map pass its tangent-space x and y (the detail); for an albedo all channels.
+    """
+    r = image.shape[0]
+    img = np.asarray(image, np.float32)
+    img = img if img.ndim == 3 else img[..., None]
+    g = np.asarray(gt, np.float32)
+    g = _resample(g if g.ndim == 3 else g[..., None], r)
+    m = _erode(np.asarray(mask, bool), _radius(sigma))
+    hi, hg = highpass(img, sigma)[m], highpass(g, sigma)[m]
+    ref = float(np.sum(hg * hg))
+    if hi.size == 0 or ref == 0.0:
+        return SharpnessScores(float("nan"), float("nan"), int(m.sum()))
+    return SharpnessScores(float(np.sum(hi * hi) / ref), float(np.sum((hi - hg) ** 2) / ref), int(m.sum()))

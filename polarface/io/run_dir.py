@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from polarface.errors import InputError
+from polarface.io.json_file import read_json_object
 from polarface.geometry.mesh import Mesh
 from polarface.io.colour import linear_to_srgb, srgb_to_linear
 from polarface.io.images import read_image, write_exr, write_png
@@ -44,15 +45,9 @@ class MaterialFile:
 
 
 def read_material(path: Path) -> MaterialFile:
-    if not path.is_file():
-        raise InputError(path, "file not found", expected="material.json of a run directory")
-    try:
-        d = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise InputError(path, f"not valid JSON: {e}") from None
-    if not isinstance(d, dict) or d.get("format") != MATERIAL_FORMAT:
-        raise InputError(path, f"format is {d.get('format') if isinstance(d, dict) else d!r}", key="format",
-                         expected=repr(MATERIAL_FORMAT))
+    d = read_json_object(path, "material.json of a run directory")
+    if d.get("format") != MATERIAL_FORMAT:
+        raise InputError(path, f"format is {d.get('format')!r}", key="format", expected=repr(MATERIAL_FORMAT))
     default = MaterialFile()
     out = {}
     for key in ("roughness_blend", "f0", "light_intensity", "scene_scale", "texture_resolution"):

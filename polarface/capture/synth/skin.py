@@ -49,7 +49,7 @@ def skin_textures(res: int, seed: int = 0) -> dict[str, np.ndarray]:
 
     # Normal map from the height field: slopes per texel, +y of the map is +v (= up the image).
     gy, gx = np.gradient(height)
-    strength = 0.35
+    strength = 0.6
     nx, ny = -strength * gx, strength * gy  # d/d(row) = -d/dv
     nz = np.ones_like(nx)
     nrm = np.stack([nx, ny, nz], -1)
@@ -73,7 +73,7 @@ def skin_textures(res: int, seed: int = 0) -> dict[str, np.ndarray]:
 
     # Specular gain: oilier T-zone (forehead band + nose), lower in pores.
     tzone = np.maximum(_g(th, ph, 0.0, 0.55, 0.5, 0.16), _g(th, ph, 0.0, -0.05, 0.1, 0.3))
-    gain = (0.3 + 0.5 * tzone) * (1.0 + 0.1 * _smooth_noise(rng, res, 0.02)) * (1.0 - 0.35 * pores)
+    gain = (0.12 + 0.68 * tzone) * (1.0 + 0.1 * _smooth_noise(rng, res, 0.02)) * (1.0 - 0.35 * pores)
     gain = np.clip(gain, 0.0, 1.0)[..., None]
 
     # Ambient: small, smooth, a little warmer in the concavities around the eyes.

@@ -77,13 +77,18 @@ def _shots(p: SynthPreset, rng) -> list[tuple[Shot, str, np.ndarray | None]]:
     return out
 
 
-def write_synthetic_capture(out: str | Path, preset: str = "tiny", *, seed: int = 0, noise: bool = False,
-                            bits: int = 16, image_format: str = "png", progress: bool = True) -> Path:
+def write_synthetic_capture(out: str | Path, preset: str | SynthPreset = "tiny", *, seed: int = 0,
+                            noise: bool = False, bits: int = 16, image_format: str = "png",
+                            progress: bool = True) -> Path:
     """Write a synthetic capture to OUT (capture.json, mesh.obj, images/, masks/, flash_attenuation.exr)
-    and its ground truth to OUT/ground_truth/. Returns the capture folder."""
-    if preset not in PRESETS:
+    and its ground truth to OUT/ground_truth/. `preset`: a name in PRESETS or a SynthPreset of one's
+    own (the speed benchmark's grid). Returns the capture folder."""
+    if isinstance(preset, SynthPreset):
+        p = preset
+    elif preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
-    p = PRESETS[preset]
+    else:
+        p = PRESETS[preset]
     out = Path(out)
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "masks").mkdir(exist_ok=True)

@@ -1,0 +1,135 @@
+"""Texture baselines that users have today, written as run directories so that `evaluate_run` and
+`compare_textures` score them like any reconstruction.
+
+Both project the cross-polarized training frames (the records the fit would use: every pixel that
+sees the mesh outside the silhouette band and the masks) into texture space at the final resolution,
+splatting each record bilinearly onto the four texels around its uv (as `optim.fit.texel_weights`),
+weighted by w = n·ω_o (the interpolated mesh normal towards the camera):
+
+- ``stitched`` — what a photogrammetry tool's texture baking gives: the weighted mean of the target
+  colour (linear, colour corrected), used as the albedo as it is. Exposure, flash attenuation,
+  1/d² and n·ω stay baked in.
+- ``delit`` — the same, per record divided by the known flash shading and converted to an albedo
+  with the Lambertian model a user would take, L = (k_d / π) · E, so
+
+      k_d = π · L / E,      E = exposure · M(p) · I · (n·ω_i) / d²
+
+  (I the light's RGB intensity, n the interpolated mesh normal). Under the paper's diffuse model
+  (eq. 4) the true relation is L = E · 28 k_d / (23π) · (1 − F0) · a(n·ω_i) · a(n·ω_o),
+  a(c) = 1 − (1 − c/2)^5, which at normal incidence is 1.097 · k_d / π: a Lambertian inversion
+  overestimates k_d by ~10 % head-on and underestimates it at grazing angles.
+- ``delit_as`` — the same division, but inverting eq. (4) exactly (the best one can do with the mesh
+  normals and no specular/normal/ambient model): k_d = L / (E · 28/(23π) · (1 − F0) · a(n·ω_i) · a(n·ω_o)).
+
+The run directories have flat normal maps (0, 0, 1), zero specular gain, zero ambient, a material.json
+with the capture's light intensity and scene scale, `textures/evidence.exr` (the per-texel sum of w)
+and `textures/coverage.png` (evidence ≥ `coverage_min_evidence`), like `polarface reconstruct`'s.
+Texels no record reaches are filled from their neighbours (`dilate_texture`), then with the mean.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy import ndimage
+
+from polarface.capture.capture import Capture, frame_table, load_capture
+from polarface.geometry.gbuffer import MeshTensors, decode
+from polarface.geometry.records import CastOptions
+from polarface.io.images import write_exr, write_png
+from polarface.io.run_dir import MaterialFile, write_material, write_mesh, write_textures
+from polarface.observations import build_observations
+from polarface.optim.fit import texel_weights
+from polarface.shading.diffuse import AS_DIFFUSE_NORM
+from polarface.textures.charts import dilate_texture
+
+BASELINES = ("stitched", "delit", "delit_as")
+DESCRIPTIONS = {
+    "stitched": "weighted mean (w = n·ω) of the cross-polarized colours in texture space, used as albedo",
+    "delit": "stitched, each record divided by the flash shading exposure·M·I·(n·ω)/d², Lambertian k_d = π·L/E",
+    "delit_as": "stitched, each record inverted through eq. (4) (Ashikhmin-Shirley diffuse) with the mesh normals",
+}
+
+
+def _as_factor(c: torch.Tensor) -> torch.Tensor:
+    return 1.0 - (1.0 - 0.5 * c) ** 5
+
+
+def baseline_albedo(capture: Capture, resolution: int, method: str = "stitched", *, frame_ids=None,
+                    options: CastOptions = CastOptions(), f0: float = 0.04, device="cpu",
+                    cache_dir: Path | None = None, progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(albedo (R,R,3) float32, evidence (R,R) float32) of a baseline (module docstring). Row 0 = v = 1.
+    frame_ids: default every cross-polarized training frame. Texels without evidence are left 0."""
+    if method not in BASELINES:
+        raise ValueError(f"unknown baseline {method!r}; choose one of {', '.join(BASELINES)}")
+    if frame_ids is None:
+        frame_ids = [f.index for f in capture.frames if f.split == "train" and f.polarization == "cross"]
+    if not frame_ids:
+        raise ValueError("the capture has no cross-polarized training frame to project")
+    device = torch.device(device)
+    records = build_observations(capture, list(frame_ids), options, use_attenuation=True, cache_dir=cache_dir,
+                                 progress=progress).to(device)
+    mesh_t = MeshTensors.from_mesh(capture.mesh, device)
+    frames_t = frame_table(capture.manifest, device)
+    light = capture.manifest.light
+    light_rgb = torch.as_tensor(light.color * capture.manifest.light_intensity(), dtype=torch.float32, device=device)
+    r = resolution
+    weight_sum = torch.zeros(r, r, dtype=torch.float32, device=device)
+    value_sum = torch.zeros(3, r, r, dtype=torch.float32, device=device)
+    chunk = 1 << 20
+    for s in range(0, len(records), chunk):
+        idx = torch.arange(s, min(len(records), s + chunk), device=device)
+        gb = decode(records.select(idx), mesh_t, frames_t)
+        cos_o = (gb.normal * gb.w_o).sum(-1, keepdim=True).clamp_min(0.0)
+        cos_i = (gb.normal * gb.w_i).sum(-1, keepdim=True).clamp(1e-3, 1.0)
+        value = gb.target
+        if method != "stitched":
+            irradiance = gb.scale * light_rgb * cos_i / gb.light_dist.square()  # E, per channel
+            if method == "delit":
+                value = math.pi * value / irradiance
+            else:
+                brdf = AS_DIFFUSE_NORM * (1.0 - f0) * _as_factor(cos_i) * _as_factor(cos_o.clamp(1e-3, 1.0))
+                value = value / (irradiance * brdf)
+        weight_sum += texel_weights(gb.uv, cos_o, r)
+        for c in range(3):
+            value_sum[c] += texel_weights(gb.uv, cos_o * value[:, c:c + 1], r)
+    w = weight_sum.cpu().numpy()
+    v = value_sum.cpu().numpy().transpose(1, 2, 0)
+    albedo = np.where(w[..., None] > 0, v / np.maximum(w, 1e-20)[..., None], 0.0).astype(np.float32)
+    return albedo, w.astype(np.float32)
+
+
+def write_baseline_run(capture_path, out, method: str = "stitched", resolution: int = 1024, *,
+                       coverage_min_evidence: float = 2.0, fill_texels: int = 8, device="cpu",
+                       options: CastOptions = CastOptions(), progress: bool = False) -> Path:
+    """Write a baseline's run directory (module docstring) to OUT; returns OUT."""
+    out = Path(out)
+    capture = load_capture(capture_path)
+    albedo, evidence = baseline_albedo(capture, resolution, method, options=options, device=device,
+                                       cache_dir=out / "cache" / "records", progress=progress)
+    seen = evidence > 0
+    filled = dilate_texture(albedo, seen, fill_texels)
+    # the texels the dilation reached (the same 3x3 rings as dilate_texture)
+    known = ndimage.binary_dilation(seen, structure=np.ones((3, 3), bool), iterations=fill_texels) | seen
+    mean = albedo[seen].mean(axis=0) if seen.any() else np.full(3, 0.5, np.float32)
+    filled[~known] = mean
+    r = resolution
+    normal = np.zeros((r, r, 3), np.float32)
+    normal[..., 2] = 1.0
+    write_textures(out, {"diffuse_albedo": filled.astype(np.float32), "specular_gain": np.zeros((r, r, 1), np.float32),
+                         "normal": normal, "ambient": np.zeros((r, r, 3), np.float32)})
+    write_exr(out / "textures" / "evidence.exr", evidence)
+    write_png(out / "textures" / "coverage.png", (evidence >= coverage_min_evidence).astype(np.float32), bits=8)
+    m = capture.manifest
+    write_material(out / "material.json", MaterialFile(light_intensity=m.light_intensity(), scene_scale=m.scene_scale,
+                                                       texture_resolution=r))
+    write_mesh(out, capture.mesh, m.scene_scale)
+    n_frames = sum(1 for f in capture.frames if f.split == "train" and f.polarization == "cross")
+    (out / "baseline.json").write_text(json.dumps({
+        "method": method, "description": DESCRIPTIONS[method], "texture_resolution": r, "frames": n_frames,
+        "covered_texels": int((evidence >= coverage_min_evidence).sum())}, indent=2) + "\n")
+    return out
