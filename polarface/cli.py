@@ -48,6 +48,8 @@ def cmd_reconstruct(a) -> None:
         overrides["resolution"] = a.resolution
     if a.max_iterations:
         overrides["max_iterations"] = a.max_iterations
+    if a.silhouette_band is not None:
+        overrides["silhouette_band"] = a.silhouette_band
     for flag in a.ablate or ():
         from polarface.config import ABLATIONS
 
@@ -114,6 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-iterations", type=int, default=0, help="per level (0: the preset's)")
     s.add_argument("--device", default="cpu")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--silhouette-band", type=int, default=None,
+                   help="drop pixels within this many pixels of the mesh outline (default 3)")
     s.add_argument("--resume", action="store_true", help="continue an interrupted run from its last checkpoint")
     s.add_argument("--ablate", action="append", choices=("no_attenuation", "no_fresnel", "joint", "finest_only",
                                                           "video_only", "photo_only"),

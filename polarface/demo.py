@@ -16,7 +16,7 @@ from polarface.io.run_dir import read_run_dir
 from polarface.reconstruct import reconstruct
 
 
-def run_demo(out: str | Path = "polarface-demo", *, preset: str = "demo", synth_preset: str = "tiny",
+def run_demo(out: str | Path = "polarface-demo", *, preset: str = "smoke", synth_preset: str = "tiny",
              device: str = "cpu", progress: bool = True) -> dict:
     out = Path(out)
     t0 = time.perf_counter()

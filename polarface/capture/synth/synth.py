@@ -41,7 +41,7 @@ class SynthPreset:
 
 
 PRESETS = {
-    "tiny": SynthPreset("tiny", 256, 64, 8, 16, (384, 216), (192, 108), 2, 1),
+    "tiny": SynthPreset("tiny", 256, 64, 16, 16, (384, 216), (192, 108), 2, 1),
     "small": SynthPreset("small", 1024, 128, 16, 48, (1280, 720), (640, 360), 3, 1),
     "paper": SynthPreset("paper", 4096, 256, 35, 210, (3840, 2160), (1920, 1080), 3, 2),
 }
@@ -70,7 +70,7 @@ def _intrinsics(size: tuple[int, int]) -> dict:
 def _shots(p: SynthPreset, rng) -> list[tuple[Shot, str, np.ndarray | None]]:
     """(shot, split, light offset in metres or None) for one polarization."""
     out = [(s, "train", None) for s in sweep(p.videos, "video", (0.38, 0.5), rng)]
-    out += [(s, "train", None) for s in sweep(p.photos, "photo", (0.3, 0.36), rng, pitches=(-12.0, 8.0))]
+    out += [(s, "train", None) for s in sweep(p.photos, "photo", (0.3, 0.36), rng, pitches=(-14.0, 0.0, 12.0))]
     out += [(s, "val", None) for s in sweep(p.val_views, "photo", (0.32, 0.34), rng, pitches=(-4.0,), yaw_max=40)]
     out += [(s, "val", np.array([0.22, 0.12, 0.0])) for s in
             sweep(p.novel_light_views, "photo", (0.33, 0.35), rng, pitches=(2.0,), yaw_max=25)]
