@@ -5,8 +5,8 @@ that hold on this scene, each by a stated margin:
 
 MARGINS below are about half of what the suite measured on the development machine (numbers in
 docs/benchmarks.md), so that run-to-run noise (thread scheduling, BLAS) does not flip them but a
-change that erases an effect does. Claims that did *not* hold there are asserted as findings (the
-claims table must say "no"), not hidden: see test_findings.
+change that erases an effect does. A claim that did *not* hold there is asserted as a finding (the
+claims table must say "no"), not hidden: see FINDINGS and test_findings.
 
 Set POLARFACE_QUALITY_OUT=DIR to keep (and on a rerun, reuse: the runner skips finished methods) the
 suite's outputs in DIR instead of a temporary folder.
@@ -25,21 +25,34 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))  # benchmarks/ is a folder of the repository, not an installed package
 
-from benchmarks.quality import SUITES, check_claims, measure, run_suite  # noqa: E402
+from benchmarks.quality import MEASURES, SUITES, check_claims, measure, run_suite  # noqa: E402
 
-# (method, reference, measure) -> the least margin by which the method must be worse than the reference
+# (method, reference, measure) -> the least margin by which the method must be worse than the reference.
+# Measured 2026-12-13 on the 2-core development machine (margin in brackets), asserted at about half.
 MARGINS = {
-    ("no_attenuation", "full", "albedo_psnr"): 1.0,  # dB
-    ("no_attenuation", "full", "heldout_psnr"): 1.0,  # dB
-    ("no_fresnel", "full", "albedo_psnr"): 1.0,  # dB
-    ("no_fresnel", "full", "heldout_psnr"): 3.0,  # dB
-    ("stitched", "full", "albedo_psnr"): 5.0,  # dB
-    ("stitched", "full", "heldout_psnr"): 3.0,  # dB
-    ("delit", "full", "albedo_psnr"): 2.0,  # dB
-    ("delit", "full", "heldout_psnr"): 1.0,  # dB
+    ("no_attenuation", "full", "albedo_psnr"): 0.7,  # dB (1.49)
+    ("no_attenuation", "full", "heldout_psnr"): 3.0,  # dB (5.93)
+    ("no_fresnel", "full", "albedo_psnr"): 2.5,  # dB (4.99)
+    ("no_fresnel", "full", "heldout_psnr"): 8.0,  # dB (17.41)
+    ("video_only", "full", "albedo_hf_error"): 0.14,  # (0.278: 0.951 vs 0.672)
+    ("video_only", "full", "normal_hf_error"): 0.4,  # (0.829: 0.864 vs 0.035)
+    ("video_only", "finest_only", "albedo_hf_error"): 0.25,  # (0.522)
+    ("stitched", "full", "albedo_psnr"): 6.0,  # dB (12.19)
+    ("stitched", "full", "heldout_psnr"): 7.0,  # dB (14.37)
+    ("delit", "full", "albedo_psnr"): 3.0,  # dB (6.08)
+    ("delit", "full", "heldout_psnr"): 4.0,  # dB (8.42)
+    ("delit_as", "full", "albedo_psnr"): 1.7,  # dB (3.38)
+    ("delit_as", "full", "heldout_psnr"): 3.0,  # dB (5.94)
 }
-# claims measured not to hold on this scene (findings the table must report as "no")
-FINDINGS: set[tuple[str, str, str]] = set()
+# Claims that do not hold on this scene with this schedule (findings the table must report as "no"). If
+# one starts to hold after a change, that is news: move it to MARGINS.
+# - finest_only, albedo: with the same total iteration budget (300 at 256² instead of 100 each at 64,
+#   128, 256 per step) the finest level fitted directly is *sharper* (0.429 vs 0.672; measured margin
+#   -0.244); trilinear lookups while fitting keep coarse-footprint records from blurring the top level.
+FINDINGS = {("finest_only", "full", "albedo_hf_error")}
+# Not asserted either way: the joint step's leakage (margins 0.019 / 0.043 / 0.014 in correlation, within
+# the 0.05 resolution: with the cross-polarized frames in the joint fit, they pin the diffuse map) and
+# finest_only on the normal map (-0.015 on 0.035).
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +76,7 @@ def _scene(results):
 def test_outputs(quick):
     root, results, figures = quick
     saved = json.loads((root / "results.json").read_text())
-    assert set(saved["scenes"]["synthetic-clean"]["methods"]) == set(SUITES["quick"].methods)
+    assert set(saved["scenes"]["synthetic-clean"]["methods"]) >= set(SUITES["quick"].methods)
     md = (root / "results.md").read_text()
     assert "| full |" in md and "The paper's claims" in md
     if figures:
@@ -87,7 +100,7 @@ def test_claim_holds_by_margin(quick, key):
     method, ref, m = key
     methods = _scene(quick[1])["methods"]
     a, b = measure(methods[ref], m), measure(methods[method], m)
-    higher = m.endswith("psnr")
+    higher = MEASURES[m][1]
     margin = (a - b) if higher else (b - a)
     assert margin >= MARGINS[key], f"{method} vs {ref} on {m}: {b:.4f} vs {a:.4f} (margin {margin:.4f} < {MARGINS[key]})"
 

@@ -48,7 +48,10 @@ def test_render_reproduces_synthetic_images(synthetic_tiny_capture: Path, render
     cap = synthetic_tiny_capture
     run = read_run_dir(cap / "ground_truth")
     manifest = load_manifest(cap / "capture.json", scene_scale=run.material.scene_scale)
-    assert len(manifest.frames) == 54
+    from polarface.capture.synth.synth import PRESETS
+
+    p = PRESETS["tiny"]
+    assert len(manifest.frames) == 2 * (p.photos + p.videos + p.val_views + p.novel_light_views)
     scene = scene_from_run(run)
     worst = np.inf
     for frame in manifest.frames:

@@ -107,3 +107,25 @@ def test_sharpness_only_counts_the_mask_and_resamples_the_truth():
     assert sharpness(gt, gt2, mask).band_rel_error == pytest.approx(0.0, abs=1e-6)
     # single-channel maps (the specular gain) work as HxW
     assert sharpness(gt[..., 0], gt[..., :1], mask).band_rel_error == pytest.approx(0.0, abs=1e-12)
+
+
+def test_leakage_control_separates_blur_from_leakage():
+    """Skin's specular gain shares the albedo's detail (pores are darker and less shiny). A blurred
+    albedo is too bright exactly there, so its error correlates with the gain although nothing leaked;
+    controlling for the truth's albedo detail removes that, and keeps a real leak."""
+    rng = np.random.default_rng(7)
+    pores = ndimage.gaussian_filter((rng.random((R, R)) < 0.05).astype(float), 0.8)
+    pores /= pores.max()
+    gt = (0.5 * (1.0 - 0.3 * pores))[..., None] * np.array([1.0, 0.7, 0.6])
+    gain = 0.4 * (1.0 - 0.5 * pores) + 0.05 * ndimage.gaussian_filter(rng.standard_normal((R, R)), 1.0)
+    mask = np.ones((R, R), bool)
+    control = np.log(gt.mean(axis=-1))
+    blurred = ndimage.gaussian_filter(gt, (1.0, 1.0, 0))
+    confounded = leakage(blurred, gt, gain, mask, highpass_sigma=2.0)
+    assert confounded.correlation < -0.5  # blur looks like (negative) leakage ...
+    fair = leakage(blurred, gt, gain, mask, highpass_sigma=2.0, control=control)
+    assert abs(fair.correlation) < 0.2  # ... until the albedo's own detail is controlled for
+    leaked = blurred * (1.0 + 0.5 * gain[..., None])
+    assert leakage(leaked, gt, gain, mask, highpass_sigma=2.0, control=control).correlation > 0.3
+    # a signal that is all albedo detail has nothing left to follow
+    assert np.isnan(leakage(leaked, gt, control, mask, control=control).correlation)

@@ -75,7 +75,7 @@ class LeakageScores:
 
 
 def leakage(albedo: np.ndarray, gt_albedo: np.ndarray, signal: np.ndarray, mask: np.ndarray,
-            highpass_sigma: float | None = None) -> LeakageScores:
+            highpass_sigma: float | None = None, control: np.ndarray | None = None) -> LeakageScores:
     """Leakage of `signal` into a recovered diffuse albedo (the "joint" ablation, paper Fig. 9).
 
     The albedo's relative error per texel, e = mean over channels of (albedo − gt) / max(gt, 1e-3), is
@@ -90,6 +90,12 @@ def leakage(albedo: np.ndarray, gt_albedo: np.ndarray, signal: np.ndarray, mask:
     so that slowly varying errors elsewhere in the fit (shading, attenuation) do not count, and the
     mask is eroded by round(3σ) texels (the band's support). `gt_albedo` and `signal` are resampled
     to the albedo's resolution.
+
+    `control` (HxW or HxWxK, at the albedo's resolution; high-passed like the others): maps whose linear
+    effect is removed from both e and the signal before they are compared (a partial correlation). Use
+    it for what the error follows for other reasons and the signal happens to follow too — e.g. the
+    truth's own albedo detail, which a slightly blurred albedo gets wrong in proportion, and which
+    skin's specular gain shares (pores, stubble) — so that blur is not read as leakage.
     """
     r = albedo.shape[0]
     g = _resample(np.asarray(gt_albedo, np.float32), r)
@@ -97,16 +103,26 @@ def leakage(albedo: np.ndarray, gt_albedo: np.ndarray, signal: np.ndarray, mask:
     s = _resample(s if s.ndim == 3 else s[..., None], r)[..., 0].astype(np.float64)
     m = np.asarray(mask, bool)
     e = np.mean((albedo.astype(np.float64) - g) / np.maximum(g, 1e-3), axis=-1)
+    c = None
+    if control is not None:
+        c = np.asarray(control, np.float64)
+        c = c if c.ndim == 3 else c[..., None]
     if highpass_sigma:
         e, s = highpass(e, highpass_sigma), highpass(s, highpass_sigma)
+        c = highpass(c, highpass_sigma) if c is not None else None
         m = _erode(m, _radius(highpass_sigma))
     ev, sv = e[m], s[m]
-    if ev.size < 2 or sv.std() == 0:
+    spread = sv.std() if sv.size else 0.0
+    if c is not None and ev.size > c.shape[-1] + 1:
+        x = np.concatenate([np.ones((ev.size, 1)), c[m]], axis=1)
+        ev = ev - x @ np.linalg.lstsq(x, ev, rcond=None)[0]
+        sv = sv - x @ np.linalg.lstsq(x, sv, rcond=None)[0]
+    if ev.size < 2 or spread == 0 or sv.std() <= 1e-6 * spread:  # no signal (left) to follow
         return LeakageScores(float("nan"), float("nan"), int(ev.size))
-    if ev.std() == 0:  # an error that does not vary follows no signal
+    if ev.std() <= 1e-12:  # an error that does not vary follows no signal
         return LeakageScores(0.0, 0.0, int(ev.size))
-    c = float(np.mean((ev - ev.mean()) * (sv - sv.mean())))
-    return LeakageScores(float(c / (ev.std() * sv.std())), float(c / sv.var()), int(ev.size))
+    cov = float(np.mean((ev - ev.mean()) * (sv - sv.mean())))
+    return LeakageScores(float(cov / (ev.std() * sv.std())), float(cov / sv.var()), int(ev.size))
 
 
 def _radius(sigma: float) -> int:

@@ -1,0 +1,203 @@
+"""Benchmark scenes: captures with known ground truth, made with polarface's own synthetic machinery.
+
+- ``synthetic-clean`` / ``synthetic-noisy``: the built-in procedural head (`polarface synth`), noise
+  free in 16-bit PNGs, or with signal-dependent sensor noise and 8-bit quantization.
+- ``lee-perry-smith``: a capture of a real head scan — "Infinite, 3D Head Scan by Lee Perry-Smith,
+  Infinite-Realities, CC BY 3.0" (read from ``../shared/data/lee-perry-smith-head/`` when it exists;
+  nothing of it is copied into the repository). Its colour map (sRGB → linear) is the diffuse albedo,
+  its specular map (grey, taken as linear) the specular gain, its tangent-space normal map the detail
+  normals; a small constant ambient. The ground-truth run directory is written to
+  ``OUT/ground_truth/`` beside the capture, as for the synthetic head. The frames: a phone-like
+  trajectory (`polarface.capture.synth.trajectory.sweep`: ear to ear at three heights, video farther
+  and blurrier than photos), the flash 1 cm beside the lens, a non-trivial flash attenuation map
+  (`phone_flash_attenuation`: an off-centre hot spot, elliptical fall-off, a faint Fresnel-lens
+  ring), per-frame auto exposure, sensor noise and 8-bit quantization, a colour chart masked out of
+  each photo; rendered by the project's renderer (`novel_view.render_frame`).
+
+    from benchmarks.scenes import write_scene
+    write_scene("lee-perry-smith", "out/lps")       # or "synthetic-clean", "synthetic-noisy"
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from polarface.capture.synth import synth
+from polarface.capture.synth.synth import write_synthetic_capture
+from polarface.capture.synth.trajectory import sweep
+from polarface.geometry.mesh import build_mesh
+from polarface.io.colour import srgb_to_linear
+from polarface.io.images import read_image, write_exr
+from polarface.io.meshes import RawMesh, load_mesh, write_obj
+from polarface.io.run_dir import MaterialFile, write_material, write_mesh, write_textures
+
+REPO = Path(__file__).resolve().parents[1]
+HEAD_DATA = REPO.parent / "shared" / "data" / "lee-perry-smith-head"
+HEAD_CREDIT = "Infinite, 3D Head Scan by Lee Perry-Smith, Infinite-Realities, CC BY 3.0"
+SCENES = ("synthetic-clean", "synthetic-noisy", "lee-perry-smith")
+
+
+@dataclass(frozen=True)
+class HeadPreset:
+    name: str
+    photos: int  # per polarization
+    videos: int  # per polarization
+    photo_size: tuple[int, int]
+    video_size: tuple[int, int]
+    val_views: int  # co-located held-out photos per polarization
+    novel_light_views: int  # held-out photos per polarization lit from away from the camera
+    flash_offset_m: tuple[float, float, float] = (0.01, 0.008, 0.0)  # flash beside the lens (camera frame)
+
+
+# The scan's face has ~0.6 m of skin per unit of uv, i.e. ~0.6 mm a texel at 1024²: the `small` photos
+# (640 px across ~0.3 m of face at 20-26 cm) land near 1 texel, the videos near 2-3 texels at 1024²
+# (mip level ≥ 1, as 4K photos and 1080p video against 4096² textures in the paper).
+HEAD_PRESETS = {
+    "small": HeadPreset("small", 12, 36, (640, 360), (320, 180), 3, 1),
+    "large": HeadPreset("large", 24, 96, (1280, 720), (640, 360), 3, 2),
+}
+
+
+def head_available(data: Path = HEAD_DATA) -> bool:
+    return all((Path(data) / f).is_file() for f in ("LeePerrySmith.obj", "Map-COL.jpg", "Map-SPEC.jpg",
+                                                       "Infinite-Level_02_Tangent_SmoothUV.jpg"))
+
+
+def load_head_mesh(data: Path = HEAD_DATA) -> RawMesh:
+    """The scan's OBJ (metres, facing +z, y up), moved so that the head (the part above the chin: the
+    vertices higher than 7 cm below the nose tip) is centred at the origin, as the synthetic head."""
+    raw = load_mesh(Path(data) / "LeePerrySmith.obj")
+    p = raw.positions
+    nose = p[np.argmax(p[:, 2])]
+    head = p[p[:, 1] > nose[1] - 0.07]
+    centre = (head.min(axis=0) + head.max(axis=0)) / 2.0
+    return RawMesh(p - centre, raw.faces, raw.corner_uvs, raw.corner_normals, raw.path)
+
+
+def head_textures(data: Path = HEAD_DATA, ambient: float = 0.004) -> dict[str, np.ndarray]:
+    """Ground-truth maps (1024², row 0 = v = 1) from the scan's colour, specular and normal maps."""
+    data = Path(data)
+    albedo = srgb_to_linear(read_image(data / "Map-COL.jpg").pixels[..., :3]).astype(np.float32)
+    gain = read_image(data / "Map-SPEC.jpg").pixels[..., :1].astype(np.float32)
+    n = read_image(data / "Infinite-Level_02_Tangent_SmoothUV.jpg").pixels[..., :3] * 2.0 - 1.0
+    n[..., 2] = np.maximum(n[..., 2], 0.05)
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-6)
+    amb = np.broadcast_to(np.array([1.0, 0.75, 0.65], np.float32) * ambient, albedo.shape).copy()
+    return {"diffuse_albedo": np.clip(albedo, 0.005, 0.95), "specular_gain": np.clip(gain, 0.0, 1.0),
+            "normal": n.astype(np.float32), "ambient": amb}
+
+
+def phone_flash_attenuation(width: int = 64, height: int = 36) -> np.ndarray:
+    """A phone flash's angular output over the image: an off-centre hot spot (the LED sits beside the
+    lens), elliptical fall-off towards the corners, a faint ring from the flash's Fresnel lens and a
+    slight left-right tilt. Values ~0.35-1.1 (not normalized: the fit and the truth share M)."""
+    y, x = np.mgrid[0:height, 0:width]
+    xn = (x + 0.5) / width * 2 - 1
+    yn = ((y + 0.5) / height * 2 - 1) * height / width
+    dx, dy = xn - 0.12, yn + 0.06
+    r2 = (dx / 1.1) ** 2 + (dy / 0.85) ** 2
+    r = np.sqrt(r2)
+    m = np.exp(-1.1 * r2) * (1.0 + 0.05 * np.cos(2 * np.pi * r / 0.35)) * (1.0 - 0.06 * xn)
+    return (m / m.max() * 1.08).astype(np.float32)
+
+
+def _head_shots(p: HeadPreset, rng: np.random.Generator):
+    """(shot, split, light offset in metres or None) for one polarization, as the synthetic capture's."""
+    out = [(s, "train", None) for s in sweep(p.videos, "video", (0.38, 0.5), rng)]
+    out += [(s, "train", None) for s in sweep(p.photos, "photo", (0.3, 0.36), rng, pitches=(-12.0, 8.0))]
+    out += [(s, "val", None) for s in sweep(p.val_views, "photo", (0.32, 0.34), rng, pitches=(-4.0,), yaw_max=40)]
+    out += [(s, "val", np.array([0.22, 0.12, 0.0])) for s in
+            sweep(p.novel_light_views, "photo", (0.33, 0.35), rng, pitches=(2.0,), yaw_max=25)]
+    return out
+
+
+def write_head_capture(out: str | Path, preset: str | HeadPreset = "small", *, data: Path = HEAD_DATA, seed: int = 0,
+                       noise: bool = True, bits: int = 8, progress: bool = True) -> Path:
+    """Write the real-head capture (module docstring) to OUT and its ground truth to OUT/ground_truth/."""
+    p = HEAD_PRESETS[preset] if isinstance(preset, str) else preset
+    if not head_available(data):
+        raise FileNotFoundError(f"the Lee Perry-Smith head scan is not at {data}")
+    out = Path(out)
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    (out / "masks").mkdir(exist_ok=True)
+    rng = np.random.default_rng(seed)
+    mesh = build_mesh(load_head_mesh(data))
+    scene_scale = 1.0 / mesh.largest_side()
+    tex = head_textures(data)
+    res = tex["diffuse_albedo"].shape[0]
+    gt = out / "ground_truth"
+    gt.mkdir(exist_ok=True)
+    write_textures(gt, tex)
+    write_material(gt / "material.json", MaterialFile(**synth.GT_MATERIAL, scene_scale=scene_scale,
+                                                       texture_resolution=res))
+    write_mesh(gt, mesh, 1.0)
+    (gt / "CREDIT.txt").write_text(HEAD_CREDIT + " (licensed under a Creative Commons Attribution 3.0 Unported "
+                                   "License; based on a work at www.triplegangers.com). Textures and mesh derived "
+                                   "from shared/data/lee-perry-smith-head.\n")
+    write_obj(out / "mesh.obj", mesh.positions, mesh.faces, mesh.uvs[mesh.faces], mesh.normals[mesh.faces])
+    write_exr(out / "flash_attenuation.exr", phone_flash_attenuation())
+    frames = []
+    for pol in ("cross", "parallel"):
+        for k, (shot, split, offset) in enumerate(_head_shots(p, rng)):
+            name = f"{pol}_{shot.kind}_{k:04d}"
+            fr = {"file_path": f"images/{name}.png", "transform_matrix": shot.c2w_gl.tolist(),
+                  "polarization": pol, "kind": shot.kind, "split": split,
+                  **synth._intrinsics(p.photo_size if shot.kind == "photo" else p.video_size)}
+            if offset is not None:
+                fr["light_position"] = (shot.c2w_gl[:3, 3] + shot.c2w_gl[:3, :3] @ offset).tolist()
+            if shot.kind == "photo" and split == "train":
+                fr["mask_path"] = f"masks/{name}.png"
+            frames.append(fr)
+    manifest = {
+        "format": "polarface-capture/1", "mesh": "mesh.obj", "color_space": "srgb",
+        "color_correction": synth.COLOR_CORRECTION.tolist(), "camera_model": "OPENCV",
+        "light": {"intensity": synth.GT_MATERIAL["light_intensity"], "color": [1.0, 1.0, 1.0],
+                  "offset": list(p.flash_offset_m), "attenuation_map": "flash_attenuation.exr"},
+        "frames": frames,
+    }
+    synth._render_images(out, manifest, rng, noise=noise, bits=bits, image_format="png", progress=progress)
+    return out
+
+
+def _generator_fingerprint() -> str:
+    """A hash of the code that makes the scenes (synthetic head, skin, trajectory, renderer inputs, this
+    file), so that a capture made by older code is not mistaken for a current one."""
+    import hashlib
+
+    import polarface.capture.synth as pkg
+
+    h = hashlib.sha1()
+    for f in sorted(Path(pkg.__file__).parent.glob("*.py")) + [Path(__file__)]:
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def scene_parameters(name: str, *, synth_preset: str = "tiny", head_preset: str = "small", seed: int = 0) -> dict:
+    """What a scene is made from (saved beside it; a scene is rebuilt when this changes)."""
+    code = _generator_fingerprint()
+    if name in ("synthetic-clean", "synthetic-noisy"):
+        noisy = name == "synthetic-noisy"
+        return {"scene": name, "synth_preset": asdict(synth.PRESETS[synth_preset]), "noise": noisy,
+                "bits": 8 if noisy else 16, "seed": seed + int(noisy), "code": code}
+    if name == "lee-perry-smith":
+        return {"scene": name, "head_preset": asdict(HEAD_PRESETS[head_preset]), "noise": True, "bits": 8,
+                "seed": seed, "data": str(HEAD_DATA), "code": code}
+    raise ValueError(f"unknown scene {name!r}; choose one of {', '.join(SCENES)}")
+
+
+def write_scene(name: str, out: str | Path, *, synth_preset: str = "tiny", head_preset: str = "small", seed: int = 0,
+                progress: bool = True) -> Path:
+    """Write scene NAME's capture to OUT (+ OUT/ground_truth, OUT/scene.json); returns OUT."""
+    params = scene_parameters(name, synth_preset=synth_preset, head_preset=head_preset, seed=seed)
+    out = Path(out)
+    if name == "lee-perry-smith":
+        write_head_capture(out, head_preset, seed=params["seed"], noise=True, bits=8, progress=progress)
+    else:
+        write_synthetic_capture(out, synth_preset, seed=params["seed"], noise=params["noise"], bits=params["bits"],
+                                progress=progress)
+    (out / "scene.json").write_text(json.dumps(params, indent=2) + "\n")
+    return out
