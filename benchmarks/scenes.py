@@ -140,18 +140,7 @@ def write_head_capture(out: str | Path, preset: str | HeadPreset = "small", *, d
                                    "from shared/data/lee-perry-smith-head.\n")
     write_obj(out / "mesh.obj", mesh.positions, mesh.faces, mesh.uvs[mesh.faces], mesh.normals[mesh.faces])
     write_exr(out / "flash_attenuation.exr", phone_flash_attenuation())
-    frames = []
-    for pol in ("cross", "parallel"):
-        for k, (shot, split, offset) in enumerate(_head_shots(p, rng)):
-            name = f"{pol}_{shot.kind}_{k:04d}"
-            fr = {"file_path": f"images/{name}.png", "transform_matrix": shot.c2w_gl.tolist(),
-                  "polarization": pol, "kind": shot.kind, "split": split,
-                  **synth._intrinsics(p.photo_size if shot.kind == "photo" else p.video_size)}
-            if offset is not None:
-                fr["light_position"] = (shot.c2w_gl[:3, 3] + shot.c2w_gl[:3, :3] @ offset).tolist()
-            if shot.kind == "photo" and split == "train":
-                fr["mask_path"] = f"masks/{name}.png"
-            frames.append(fr)
+    frames = synth.frame_entries(lambda: _head_shots(p, rng), "png", p.photo_size, p.video_size)
     manifest = {
         "format": "polarface-capture/1", "mesh": "mesh.obj", "color_space": "srgb",
         "color_correction": synth.COLOR_CORRECTION.tolist(), "camera_model": "OPENCV",

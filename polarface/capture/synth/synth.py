@@ -105,19 +105,8 @@ def write_synthetic_capture(out: str | Path, preset: str | SynthPreset = "tiny",
     write_obj(out / "mesh.obj", mesh.positions, mesh.faces, mesh.uvs[mesh.faces], mesh.normals[mesh.faces])
     write_exr(out / "flash_attenuation.exr", attenuation_map())
 
-    frames = []
     ext = "exr" if image_format == "exr" else "png"
-    for pol in ("cross", "parallel"):
-        for k, (shot, split, offset) in enumerate(_shots(p, rng)):
-            name = f"{pol}_{shot.kind}_{k:04d}"
-            fr = {"file_path": f"images/{name}.{ext}", "transform_matrix": shot.c2w_gl.tolist(),
-                  "polarization": pol, "kind": shot.kind, "split": split,
-                  **_intrinsics(p.photo_size if shot.kind == "photo" else p.video_size)}
-            if offset is not None:
-                fr["light_position"] = (shot.c2w_gl[:3, 3] + shot.c2w_gl[:3, :3] @ offset).tolist()
-            if shot.kind == "photo" and split == "train":
-                fr["mask_path"] = f"masks/{name}.png"
-            frames.append(fr)
+    frames = frame_entries(lambda: _shots(p, rng), ext, p.photo_size, p.video_size)
     manifest = {
         "format": "polarface-capture/1", "mesh": "mesh.obj", "color_space": "srgb",
         "color_correction": COLOR_CORRECTION.tolist(), "camera_model": "OPENCV",
@@ -127,6 +116,24 @@ def write_synthetic_capture(out: str | Path, preset: str | SynthPreset = "tiny",
     }
     _render_images(out, manifest, rng, noise=noise, bits=bits, image_format=image_format, progress=progress)
     return out
+
+
+def frame_entries(make_shots, ext: str, photo_size: tuple[int, int], video_size: tuple[int, int]) -> list[dict]:
+    """Manifest frames for a cross and a parallel sequence; `make_shots()` gives one sequence's
+    (shot, split, light offset or None). Training photos get a mask (a colour chart held in a corner)."""
+    frames = []
+    for pol in ("cross", "parallel"):
+        for k, (shot, split, offset) in enumerate(make_shots()):
+            name = f"{pol}_{shot.kind}_{k:04d}"
+            fr = {"file_path": f"images/{name}.{ext}", "transform_matrix": shot.c2w_gl.tolist(),
+                  "polarization": pol, "kind": shot.kind, "split": split,
+                  **_intrinsics(photo_size if shot.kind == "photo" else video_size)}
+            if offset is not None:
+                fr["light_position"] = (shot.c2w_gl[:3, 3] + shot.c2w_gl[:3, :3] @ offset).tolist()
+            if shot.kind == "photo" and split == "train":
+                fr["mask_path"] = f"masks/{name}.png"
+            frames.append(fr)
+    return frames
 
 
 def _encode(linear: np.ndarray) -> np.ndarray:
