@@ -8,7 +8,6 @@ Background pixels are 0.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -18,7 +17,7 @@ from polarface.capture.manifest import Frame
 from polarface.geometry.gbuffer import FrameTable, MeshTensors, decode
 from polarface.geometry.mesh import Mesh, build_mesh
 from polarface.geometry.raycast import EmbreeCaster
-from polarface.geometry.records import CastOptions, Records, build_frame_records, cast_frame, shadowed
+from polarface.geometry.records import CastOptions, Records, build_frame_records, shadowed
 from polarface.io.meshes import load_mesh
 from polarface.io.run_dir import RunDir
 from polarface.render import Lighting, render
@@ -63,7 +62,6 @@ def scene_from_run(run: RunDir, device="cpu", mesh: Mesh | None = None) -> Scene
 class FrameRender:
     image: np.ndarray  # (H,W,3) float32 linear
     mask: np.ndarray  # (H,W) bool: pixel sees the mesh
-    diffuse_only: np.ndarray | None = None
 
 
 def render_frame(scene: Scene, frame: Frame, *, light_intensity: float, light_color: np.ndarray,
@@ -71,10 +69,12 @@ def render_frame(scene: Scene, frame: Frame, *, light_intensity: float, light_co
     """Render one frame (its camera, polarization, exposure, attenuation and light position)."""
     cam = frame.camera
     w, h = cam.intrinsics.width, cam.intrinsics.height
-    hits = cast_frame(scene.caster, cam)
     atten = load_attenuation(frame) if use_attenuation else None
+    # RENDER_CAST keeps every pixel that sees the mesh, so the records are the frame's hit mask.
     rec_np = build_frame_records(scene.caster, scene.mesh, cam, frame.light_position, 0, attenuation=atten,
-                                 options=RENDER_CAST, hits=hits)
+                                 options=RENDER_CAST)
+    mask = np.zeros(h * w, bool)
+    mask[rec_np["pixel"]] = True
     colocated = np.linalg.norm(frame.light_position - cam.centre) < 1e-9
     dev = scene.device
     table = FrameTable(
@@ -87,14 +87,13 @@ def render_frame(scene: Scene, frame: Frame, *, light_intensity: float, light_co
     image = np.zeros((h * w, 3), np.float32)
     for s in range(0, len(rec_np), chunk):
         part = rec_np[s:s + chunk]
-        vis = None
-        if not colocated:
-            gb0 = decode(Records.from_numpy(part).to(dev), scene.mesh_t, table)
-            occ = shadowed(scene.caster, gb0.position.double().cpu().numpy(), gb0.normal.double().cpu().numpy(),
-                           frame.light_position)
-            vis = torch.as_tensor(~occ, device=dev)
         with torch.no_grad():
             gb = decode(Records.from_numpy(part).to(dev), scene.mesh_t, table)
+            vis = None
+            if not colocated:
+                occ = shadowed(scene.caster, gb.position.double().cpu().numpy(), gb.normal.double().cpu().numpy(),
+                               frame.light_position)
+                vis = torch.as_tensor(~occ, device=dev)
             out = render(scene.textures, gb, scene.material, lighting, filtering=filtering, visibility=vis)
         image[part["pixel"]] = out.value.float().cpu().numpy()
-    return FrameRender(image.reshape(h, w, 3), hits.hit)
+    return FrameRender(image.reshape(h, w, 3), mask.reshape(h, w))

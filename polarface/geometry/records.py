@@ -89,12 +89,6 @@ def uv_footprint(tables: TriangleTables, tri: np.ndarray, origin: np.ndarray, d_
     return np.sqrt(np.maximum(out[0], out[1]))
 
 
-def interpolate(mesh: Mesh, attr: np.ndarray, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
-    f = mesh.faces[tri]
-    b0 = 1.0 - b1 - b2
-    return attr[f[:, 0]] * b0[:, None] + attr[f[:, 1]] * b1[:, None] + attr[f[:, 2]] * b2[:, None]
-
-
 @dataclass(frozen=True)
 class FrameHits:
     """What each pixel centre of a frame sees: (H,W) arrays; tri = -1 for background."""
@@ -154,7 +148,7 @@ def build_frame_records(
     if not 0 <= frame_id <= 0xFFFF:
         raise ValueError(f"frame id {frame_id} does not fit a record (at most 65536 frames)")
     intr = camera.intrinsics
-    w, h = intr.width, intr.height
+    w = intr.width
     rpc = options.rows_per_chunk or max(1, (1 << 20) // max(w, 1))
     dirs = frame_directions(camera)
     hits = hits if hits is not None else cast_frame(caster, camera, rpc, dirs)
