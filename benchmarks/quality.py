@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.scenes import HEAD_CREDIT, head_available, scene_parameters, write_scene
-from polarface.baselines import BASELINES, DESCRIPTIONS, write_baseline_run
+from polarface.baselines import BASELINES, DESCRIPTIONS, VERSION as BASELINE_VERSION, write_baseline_run
 from polarface.config import ABLATIONS, FitConfig, make_config
 from polarface.eval.evaluate import evaluate_run
 from polarface.eval.textures import compare_textures, leakage, sharpness
@@ -296,7 +296,7 @@ def _training_capture(method: str, capture: Path) -> Path:
 def _method_key(method: str, cfg_full: FitConfig) -> dict:
     """What identifies a method's run (its scores are reused only while this is unchanged)."""
     if method in BASELINES:
-        return {"baseline": method, "resolution": cfg_full.resolution}
+        return {"baseline": method, "resolution": cfg_full.resolution, "version": BASELINE_VERSION}
     key = {"config": variant_config(cfg_full, method).to_json()}
     if method in DERIVED:
         key["trained_on"] = DERIVED[method][1]

@@ -187,7 +187,7 @@ def format_markdown(res: dict) -> str:
               "|---|---|---|---|---|---|---|---|---|"]
     for r in res["points"]:
         p = r["point"]
-        name = f"{p['axis']}: {p['texture']}², {p['frames']} fr, {p['photo_size'][0]}x{p['photo_size'][1]}"
+        name = _point_name(p)
         for lv in r["levels"]:
             lines.append(f"| {name} | {lv['phase']} | {lv['resolution']} | {lv['records_kept']:,} | {lv['frames_kept']} "
                          f"| {lv['records_per_iteration']:,.0f} | {lv['seconds_per_iteration']:.3f} "
@@ -196,13 +196,17 @@ def format_markdown(res: dict) -> str:
               "| wall s | s/it | Mrec/s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in res["points"]:
         p = r["point"]
-        name = f"{p['axis']}: {p['texture']}², {p['frames']} fr, {p['photo_size'][0]}x{p['photo_size'][1]}"
+        name = _point_name(p)
         for ph in r["phases"]:
             lines.append(f"| {name} | {ph['phase']} | {ph['frames']} | {ph['records']:,} | {ph['record_mb']:.1f} "
                          f"| {ph['ray_cast_seconds']:.2f} | {ph['setup_seconds']:.2f} | {ph['fit_seconds']:.2f} "
                          f"| {ph['wall_seconds']:.2f} | {ph['seconds_per_iteration']:.3f} "
                          f"| {ph['records_per_second'] / 1e6:.2f} |")
     return "\n".join(lines)
+
+
+def _point_name(p: dict) -> str:
+    return f"{p['axis']}: {p['texture']}², {p['frames']} fr, {p['photo_size'][0]}x{p['photo_size'][1]}"
 
 
 def make_plots(res: dict, out: Path, stem: str) -> list[Path]:

@@ -9,17 +9,23 @@ weighted by w = n·ω_o (the interpolated mesh normal towards the camera):
 - ``stitched`` — what a photogrammetry tool's texture baking gives: the weighted mean of the target
   colour (linear, colour corrected), used as the albedo as it is. Exposure, flash attenuation,
   1/d² and n·ω stay baked in.
-- ``delit`` — the same, per record divided by the known flash shading and converted to an albedo
-  with the Lambertian model a user would take, L = (k_d / π) · E, so
+- ``delit`` — the same, with the known flash shading divided out, taking the Lambertian model a user
+  would take, L = (k_d / π) · E, E = exposure · M(p) · I · (n·ω_i) / d²: per texel and channel the
+  weighted least-squares albedo over its records, with the unit-albedo shading D = E / π,
 
-      k_d = π · L / E,      E = exposure · M(p) · I · (n·ω_i) / d²
+      k_d = Σ w · D · L / Σ w · D²
+
+  (the maximum-likelihood inversion under equal noise per record; the per-record ratio L / D instead
+  blows up where D is tiny — grazing light — and a handful of such texels rule the albedo PSNR)
 
   (I the light's RGB intensity, n the interpolated mesh normal). Under the paper's diffuse model
   (eq. 4) the true relation is L = E · 28 k_d / (23π) · (1 − F0) · a(n·ω_i) · a(n·ω_o),
   a(c) = 1 − (1 − c/2)^5, which at normal incidence is 1.097 · k_d / π: a Lambertian inversion
   overestimates k_d by ~10 % head-on and underestimates it at grazing angles.
-- ``delit_as`` — the same division, but inverting eq. (4) exactly (the best one can do with the mesh
-  normals and no specular/normal/ambient model): k_d = L / (E · 28/(23π) · (1 − F0) · a(n·ω_i) · a(n·ω_o)).
+- ``delit_as`` — the same inversion through eq. (4) exactly (the best one can do with the mesh normals
+  and no specular/normal/ambient model): D = E · 28/(23π) · (1 − F0) · a(n·ω_i) · a(n·ω_o).
+
+``stitched`` is the same estimate with D = 1 (the weighted mean).
 
 The run directories have flat normal maps (0, 0, 1), zero specular gain, zero ambient, a material.json
 with the capture's light intensity and scene scale, `textures/evidence.exr` (the per-texel sum of w)
@@ -48,10 +54,12 @@ from polarface.shading.diffuse import AS_DIFFUSE_NORM
 from polarface.textures.charts import dilate_texture
 
 BASELINES = ("stitched", "delit", "delit_as")
+VERSION = 2  # of the estimators: 1 averaged per-record ratios L / D; 2 is the least-squares Σ w·D·L / Σ w·D²
 DESCRIPTIONS = {
     "stitched": "weighted mean (w = n·ω) of the cross-polarized colours in texture space, used as albedo",
-    "delit": "stitched, each record divided by the flash shading exposure·M·I·(n·ω)/d², Lambertian k_d = π·L/E",
-    "delit_as": "stitched, each record inverted through eq. (4) (Ashikhmin-Shirley diffuse) with the mesh normals",
+    "delit": "stitched with the flash shading divided out, Lambertian D = exposure·M·I·(n·ω)/(π d²): per texel the "
+             "least-squares k_d = Σ w·D·L / Σ w·D²",
+    "delit_as": "the same least-squares inversion through eq. (4) (Ashikhmin-Shirley diffuse) with the mesh normals",
 }
 
 
@@ -78,28 +86,33 @@ def baseline_albedo(capture: Capture, resolution: int, method: str = "stitched",
     light = capture.manifest.light
     light_rgb = torch.as_tensor(light.color * capture.manifest.light_intensity(), dtype=torch.float32, device=device)
     r = resolution
-    weight_sum = torch.zeros(r, r, dtype=torch.float32, device=device)
-    value_sum = torch.zeros(3, r, r, dtype=torch.float32, device=device)
+    weight_sum = torch.zeros(r, r, dtype=torch.float32, device=device)  # Σ w: the evidence
+    value_sum = torch.zeros(3, r, r, dtype=torch.float32, device=device)  # Σ w·D·L per channel
+    shading_sum = torch.zeros(3, r, r, dtype=torch.float32, device=device)  # Σ w·D² per channel
     chunk = 1 << 20
     for s in range(0, len(records), chunk):
         idx = torch.arange(s, min(len(records), s + chunk), device=device)
         gb = decode(records.select(idx), mesh_t, frames_t)
         cos_o = (gb.normal * gb.w_o).sum(-1, keepdim=True).clamp_min(0.0)
         cos_i = (gb.normal * gb.w_i).sum(-1, keepdim=True).clamp(1e-3, 1.0)
-        value = gb.target
-        if method != "stitched":
+        if method == "stitched":
+            shading = torch.ones_like(gb.target)
+        else:
             irradiance = gb.scale * light_rgb * cos_i / gb.light_dist.square()  # E, per channel
             if method == "delit":
-                value = math.pi * value / irradiance
+                shading = irradiance / math.pi
             else:
                 brdf = AS_DIFFUSE_NORM * (1.0 - f0) * _as_factor(cos_i) * _as_factor(cos_o.clamp(1e-3, 1.0))
-                value = value / (irradiance * brdf)
+                shading = irradiance * brdf
         weight_sum += texel_weights(gb.uv, cos_o, r)
         for c in range(3):
-            value_sum[c] += texel_weights(gb.uv, cos_o * value[:, c:c + 1], r)
+            d = shading[:, c:c + 1]
+            value_sum[c] += texel_weights(gb.uv, cos_o * d * gb.target[:, c:c + 1], r)
+            shading_sum[c] += texel_weights(gb.uv, cos_o * d * d, r)
     w = weight_sum.cpu().numpy()
     v = value_sum.cpu().numpy().transpose(1, 2, 0)
-    albedo = np.where(w[..., None] > 0, v / np.maximum(w, 1e-20)[..., None], 0.0).astype(np.float32)
+    dd = shading_sum.cpu().numpy().transpose(1, 2, 0)
+    albedo = np.where((w[..., None] > 0) & (dd > 0), v / np.maximum(dd, 1e-30), 0.0).astype(np.float32)
     return albedo, w.astype(np.float32)
 
 

@@ -36,23 +36,26 @@ def test_run_directories_are_complete(baseline_runs):
         assert json.loads((run / "baseline.json").read_text())["method"] == method
 
 
-def _ratio(run, capture):
-    """Median per-channel ratio of the baseline's albedo to the truth over its covered texels."""
+def _ratios(run, capture):
+    """Per-texel, per-channel ratio of the baseline's albedo to the truth over its covered texels."""
     r, g = read_run_dir(run), read_run_dir(capture / "ground_truth")
     cov = read_image(run / "textures" / "coverage.png").pixels[..., 0] > 0.5
     gt = g.textures["diffuse_albedo"].reshape(RES, 2, RES, 2, 3).mean(axis=(1, 3))  # 256² truth, area averaged
-    return np.median(r.textures["diffuse_albedo"][cov] / gt[cov], axis=0), r, g, cov
+    return r.textures["diffuse_albedo"][cov] / gt[cov], r, g, cov
 
 
 def test_delighting_recovers_the_albedo_scale(baseline_runs, synthetic_tiny_capture):
     """Inverting eq. (4) with the mesh normals gets the albedo within a few percent on the noise-free
-    capture (what is left: normal-map shading, ambient); the Lambertian inversion is biased by the
-    Ashikhmin-Shirley angular factor (~+10 % head-on, less at grazing angles), but stays within 15 %."""
-    ratio_as, r, g, cov = _ratio(baseline_runs["delit_as"], synthetic_tiny_capture)
-    np.testing.assert_allclose(ratio_as, 1.0, atol=0.04)
-    ratio_l, *_ = _ratio(baseline_runs["delit"], synthetic_tiny_capture)
-    assert np.all(np.abs(ratio_l - 1.0) < 0.15), ratio_l
-    assert not np.allclose(ratio_l, ratio_as, atol=0.01)
+    capture (what is left: normal-map shading, ambient). The Lambertian inversion misses the
+    Ashikhmin-Shirley angular factor (~+10 % head-on, low at grazing angles): its median is about right
+    (measured 0.995-0.998) but its per-texel ratios spread much wider (mean |ratio - 1| measured 0.062
+    against 0.023 for eq. (4); asserted: under 0.04, and at least 1.8x apart)."""
+    ratio_as, r, g, cov = _ratios(baseline_runs["delit_as"], synthetic_tiny_capture)
+    np.testing.assert_allclose(np.median(ratio_as, axis=0), 1.0, atol=0.04)
+    ratio_l, *_ = _ratios(baseline_runs["delit"], synthetic_tiny_capture)
+    assert np.all(np.abs(np.median(ratio_l, axis=0) - 1.0) < 0.15), np.median(ratio_l, axis=0)
+    spread_as, spread_l = np.abs(ratio_as - 1).mean(), np.abs(ratio_l - 1).mean()
+    assert spread_as < 0.04 and spread_l > 1.8 * spread_as, (spread_l, spread_as)
     s = compare_textures(r.textures, g.textures, cov)
     assert s.albedo_psnr > 30.0, s
 
