@@ -508,9 +508,34 @@ def format_markdown(results: dict) -> str:
                              f"| {_fmt(c['method_value'], 3)} | {_fmt(c['reference_value'], 3)} | {_fmt(c['margin'], 3)} "
                              f"| {holds} |")
         lines.append("")
+    if len(results["scenes"]) > 1:
+        lines += format_claims_summary(results)
     for n in results.get("notes", []):
         lines.append(f"Note: {n}.")
     return "\n".join(lines)
+
+
+_VERDICT = {"yes": "yes", "no": "**no**", "within noise": "noise", "not measured": "—"}
+
+
+def format_claims_summary(results: dict) -> list[str]:
+    """One table, a row a claim and a column a scene: verdict (margin), as the per-scene claims tables."""
+    scenes = list(results["scenes"])
+    by_scene = {sc: {(c["method"], c["reference"], c["measure"]): c for c in results["scenes"][sc]["claims"]}
+                for sc in scenes}
+    lines = ["### The paper's claims across scenes", "",
+             "Verdict (margin by which the method is worse than the reference, in the measure's unit; > 0 is "
+             "what the paper claims; \"noise\": within the measure's resolution):", "",
+             "| claim | method | vs | measure | " + " | ".join(scenes) + " |",
+             "|---|---|---|---|" + "---|" * len(scenes)]
+    for method, ref, key, text in CLAIMS:
+        cells = []
+        for sc in scenes:
+            c = by_scene[sc].get((method, ref, key))
+            cells.append("—" if c is None else f"{_VERDICT.get(c['verdict'], c['verdict'])} ({_fmt(c['margin'], 3)})")
+        if any(c != "—" for c in cells):
+            lines.append(f"| {text} | {method} | {ref} | {MEASURES[key][0]} | " + " | ".join(cells) + " |")
+    return lines + [""]
 
 
 # --- figures ------------------------------------------------------------------------------------------

@@ -25,7 +25,8 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))  # benchmarks/ is a folder of the repository, not an installed package
 
-from benchmarks.quality import MEASURES, SUITES, check_claims, measure, run_suite  # noqa: E402
+from benchmarks.quality import (  # noqa: E402
+    MEASURES, SUITES, check_claims, format_claims_summary, measure, run_suite)
 
 # (method, reference, measure) -> the least margin by which the method must be worse than the reference.
 # Measured 2026-12-13 on the 2-core development machine (margin in brackets), asserted at about half.
@@ -127,3 +128,14 @@ def test_findings(quick):
         assert by_key[key]["holds"] is True, key
     for key in FINDINGS:
         assert by_key[key]["holds"] is False, (key, by_key[key])
+
+
+def test_claims_summary_has_a_column_a_scene(quick):
+    """The cross-scene summary (the full suite's) puts each scene's verdict and margin side by side."""
+    scene = _scene(quick[1])
+    two = {"scenes": {"a": scene, "b": {**scene, "claims": [{**c, "verdict": "no", "margin": -1.0}
+                                                          for c in scene["claims"]]}}}
+    rows = [r for r in format_claims_summary(two) if r.startswith("| Fig. 8: ignoring Fresnel")]
+    c = next(c for c in scene["claims"] if (c["method"], c["measure"]) == ("no_fresnel", "albedo_psnr"))
+    assert rows == [f"| {c['claim']} | no_fresnel | full | {MEASURES['albedo_psnr'][0]} | yes ({c['margin']:.3f}) "
+                    f"| **no** (-1.000) |"]
