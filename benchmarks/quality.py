@@ -83,7 +83,8 @@ DERIVED_DESCRIPTIONS = {"joint_parallel_only": "one joint step on the parallel-p
 VARIANTS = tuple(ABLATIONS) + tuple(DERIVED)  # full, no_attenuation, ..., photo_only, joint_parallel_only
 SUITES = {
     "quick": Suite("quick", ("synthetic-clean",),
-                   ("full", "no_attenuation", "no_fresnel", "joint", "finest_only", "video_only") + BASELINES,
+                   ("full", "no_attenuation", "no_fresnel", "joint", "finest_only", "finest_only_trilinear", "video_only")
+                   + BASELINES,
                    "tiny", "small",
                    "tiny synthetic capture, noise free; `smoke` preset with a fixed 100 iterations a level "
                    "(64 → 128 → 256); the variants the paper makes claims about, and the baselines"),
@@ -96,10 +97,10 @@ SUITES = {
 
 
 def variant_config(base: FitConfig, name: str) -> FitConfig:
-    """The full method's configuration with an ablation switched on. `finest_only` fits one level, so it
+    """The full method's configuration with an ablation switched on. `finest_only[_trilinear]` fits one level, so it
     gets the full method's total iteration budget (levels × per level, for min and max alike)."""
     cfg = replace(base, **ABLATIONS[DERIVED[name][0] if name in DERIVED else name])
-    if name == "finest_only":
+    if name in ("finest_only", "finest_only_trilinear"):
         k = len(base.levels())
         s = base.schedule
         cfg = replace(cfg, schedule=replace(s, max_iterations=s.max_iterations * k, min_iterations=s.min_iterations * k))
@@ -126,6 +127,9 @@ CLAIMS = [
     ("finest_only", "full", "normal_hf_error", "Fig. 10: ... (normal map)"),
     ("video_only", "full", "albedo_hf_error", "Fig. 10: video frames alone are blurrier"),
     ("video_only", "full", "normal_hf_error", "Fig. 10: ... (normal map)"),
+    ("finest_only_trilinear", "full", "albedo_hf_error", "Fig. 10, with trilinear lookups at the finest level: "
+                                                         "blurrier"),
+    ("finest_only_trilinear", "full", "normal_hf_error", "... (normal map)"),
     ("video_only", "finest_only", "albedo_hf_error", "Fig. 10: video frames alone are blurrier still"),
     ("stitched", "full", "albedo_psnr", "the method beats a stitched texture (diffuse map)"),
     ("stitched", "full", "heldout_psnr", "... and on held-out frames"),

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from polarface.errors import InputError
+from polarface.config import ABLATIONS
 
 
 def _device(name: str):
@@ -51,8 +52,6 @@ def cmd_reconstruct(a) -> None:
     if a.silhouette_band is not None:
         overrides["silhouette_band"] = a.silhouette_band
     for flag in a.ablate or ():
-        from polarface.config import ABLATIONS
-
         overrides.update(ABLATIONS[flag])
     cfg = make_config(a.preset, **overrides)
     metrics = reconstruct(a.capture, a.out, cfg, resume=a.resume, progress=not a.quiet)
@@ -119,8 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--silhouette-band", type=int, default=None,
                    help="drop pixels within this many pixels of the mesh outline (default 3)")
     s.add_argument("--resume", action="store_true", help="continue an interrupted run from its last checkpoint")
-    s.add_argument("--ablate", action="append", choices=("no_attenuation", "no_fresnel", "joint", "finest_only",
-                                                          "video_only", "photo_only"),
+    s.add_argument("--ablate", action="append", choices=tuple(k for k in ABLATIONS if k != "full"),
                    help="switch off a part of the method (repeatable)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_reconstruct)

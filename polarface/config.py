@@ -90,7 +90,11 @@ ABLATIONS = {
     "no_attenuation": {"use_attenuation": False},
     "no_fresnel": {"use_fresnel": False},
     "joint": {"two_step": False},
-    "finest_only": {"coarse_to_fine": False},
+    # the paper's Fig. 10 ablation: the finest level directly, every record looked up there (bilinear)
+    "finest_only": {"coarse_to_fine": False, "filtering": "bilinear"},
+    # the same with this project's default trilinear lookups, which keep coarse-footprint records on the
+    # coarse mip levels of the finest texture (a mip selection of their own)
+    "finest_only_trilinear": {"coarse_to_fine": False},
     "video_only": {"frame_kinds": "video"},
     "photo_only": {"frame_kinds": "photo"},
 }

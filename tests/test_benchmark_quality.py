@@ -37,7 +37,8 @@ MARGINS = {
     ("no_fresnel", "full", "heldout_psnr"): 8.0,  # dB (17.39)
     ("video_only", "full", "albedo_hf_error"): 0.14,  # (0.268: 0.951 vs 0.683)
     ("video_only", "full", "normal_hf_error"): 0.4,  # (0.829: 0.864 vs 0.036)
-    ("video_only", "finest_only", "albedo_hf_error"): 0.25,  # (0.522)
+    ("finest_only", "full", "albedo_hf_error"): 0.35,  # (0.719: 1.402 vs 0.683)
+    ("finest_only", "full", "normal_hf_error"): 0.06,  # (0.128: 0.163 vs 0.036)
     ("stitched", "full", "albedo_psnr"): 6.0,  # dB (12.18)
     ("stitched", "full", "heldout_psnr"): 7.0,  # dB (14.35)
     ("delit", "full", "albedo_psnr"): 1.5,  # dB (3.17)
@@ -51,13 +52,16 @@ MARGINS = {
 NOT_REVERSED = {("delit_as", "full", "albedo_psnr"): -0.5}
 # Claims that do not hold on this scene with this schedule (findings the table must report as "no"). If
 # one starts to hold after a change, that is news: move it to MARGINS.
-# - finest_only, albedo: with the same total iteration budget (300 at 256² instead of 100 each at 64,
-#   128, 256 per step) the finest level fitted directly is *sharper* (0.429 vs 0.672; measured margin
-#   -0.254); trilinear lookups while fitting keep coarse-footprint records from blurring the top level.
-FINDINGS = {("finest_only", "full", "albedo_hf_error")}
+# - finest_only_trilinear, albedo: the finest level directly but with trilinear lookups, with the same
+#   total iteration budget (300 at 256² instead of 100 each at 64, 128, 256 per step), is *sharper*
+#   (0.429 vs 0.683; measured margin -0.254): trilinear lookups keep coarse-footprint records from
+#   blurring the top level. (Bilinear, `finest_only`, the paper's ablation, is worse, as claimed.)
+# - video_only against finest_only, albedo: the bilinear finest-only albedo is noisy (HF energy 2.31,
+#   band error 1.402), the video-only one smooth (0.951): measured margin -0.452.
+FINDINGS = {("finest_only_trilinear", "full", "albedo_hf_error"), ("video_only", "finest_only", "albedo_hf_error")}
 # Not asserted either way: the joint step's leakage (margins 0.014 / 0.042 / 0.001 in correlation, within
 # the 0.05 resolution: with the cross-polarized frames in the joint fit, they pin the diffuse map) and
-# finest_only on the normal map (-0.015 on 0.035).
+# finest_only_trilinear on the normal map (-0.015 on 0.036).
 
 
 @pytest.fixture(scope="module")

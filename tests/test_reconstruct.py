@@ -174,7 +174,9 @@ def test_ablation_switches():
     assert [p.name for p in phases_for(make_config("smoke"))] == ["diffuse", "specular"]
     assert [p.name for p in phases_for(make_config("smoke", **ABLATIONS["joint"]))] == ["joint"]
     assert make_config("smoke", **ABLATIONS["finest_only"]).levels() == (256,)
+    assert make_config("smoke", **ABLATIONS["finest_only"]).filtering == "bilinear"
+    assert make_config("smoke", **ABLATIONS["finest_only_trilinear"]).filtering == "trilinear"
     assert make_config("paper").levels() == (512, 1024, 2048, 4096)
     assert make_config("paper", resolution=2048).levels() == (256, 512, 1024, 2048)
-    assert set(ABLATIONS) == {"full", "no_attenuation", "no_fresnel", "joint", "finest_only", "video_only",
-                              "photo_only"}
+    assert set(ABLATIONS) == {"full", "no_attenuation", "no_fresnel", "joint", "finest_only",
+                              "finest_only_trilinear", "video_only", "photo_only"}
