@@ -36,7 +36,6 @@ Texels no record reaches are filled from their neighbours (`dilate_texture`), th
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +49,7 @@ from polarface.io.images import write_exr, write_png
 from polarface.io.run_dir import MaterialFile, write_material, write_mesh, write_textures
 from polarface.observations import build_observations
 from polarface.optim.fit import texel_weights
-from polarface.shading.diffuse import AS_DIFFUSE_NORM
+from polarface.shading.diffuse import ashikhmin_shirley_diffuse, lambertian_diffuse
 from polarface.textures.charts import dilate_texture
 
 BASELINES = ("stitched", "delit", "delit_as")
@@ -61,10 +60,6 @@ DESCRIPTIONS = {
              "least-squares k_d = Σ w·D·L / Σ w·D²",
     "delit_as": "the same least-squares inversion through eq. (4) (Ashikhmin-Shirley diffuse) with the mesh normals",
 }
-
-
-def _as_factor(c: torch.Tensor) -> torch.Tensor:
-    return 1.0 - (1.0 - 0.5 * c) ** 5
 
 
 def baseline_albedo(capture: Capture, resolution: int, method: str = "stitched", *, frame_ids=None,
@@ -99,11 +94,11 @@ def baseline_albedo(capture: Capture, resolution: int, method: str = "stitched",
             shading = torch.ones_like(gb.target)
         else:
             irradiance = gb.scale * light_rgb * cos_i / gb.light_dist.square()  # E, per channel
+            c_o = cos_o.clamp(1e-3, 1.0)
             if method == "delit":
-                shading = irradiance / math.pi
+                shading = irradiance * lambertian_diffuse(1.0, cos_i, c_o)  # unit-albedo f_d = 1/π
             else:
-                brdf = AS_DIFFUSE_NORM * (1.0 - f0) * _as_factor(cos_i) * _as_factor(cos_o.clamp(1e-3, 1.0))
-                shading = irradiance * brdf
+                shading = irradiance * ashikhmin_shirley_diffuse(1.0, cos_i, c_o, f0)
         weight_sum += texel_weights(gb.uv, cos_o, r)
         for c in range(3):
             d = shading[:, c:c + 1]

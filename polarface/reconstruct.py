@@ -19,6 +19,7 @@ from polarface.errors import InputError
 from polarface.geometry.gbuffer import MeshTensors
 from polarface.geometry.raycast import EmbreeCaster
 from polarface.geometry.records import CastOptions
+from polarface.io.images import write_exr, write_png
 from polarface.io.run_dir import MaterialFile, write_material, write_mesh, write_textures
 from polarface.observations import build_observations
 from polarface.optim.checkpoint import load_checkpoint, save_checkpoint
@@ -197,9 +198,6 @@ def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVa
     charts = chart_mask(capture.mesh.uvs[capture.mesh.faces], cfg.resolution)
     tex = {k: dilate_texture(v, charts, cfg.dilation_texels) for k, v in tex.items()}
     write_textures(out, tex)
-    from polarface.io.images import write_png
-
-    from polarface.io.images import write_exr
 
     write_exr(out / "textures" / "evidence.exr", evidence.astype(np.float32))
     write_png(out / "textures" / "coverage.png", (evidence >= cfg.coverage_min_evidence).astype(np.float32), bits=8)

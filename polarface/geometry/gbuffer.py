@@ -11,7 +11,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-
 from polarface.geometry.mesh import Mesh
 from polarface.geometry.records import Records
 from polarface.vectors import unit
@@ -73,10 +72,6 @@ class GBuffer:
     @staticmethod
     def cat(parts: list["GBuffer"]) -> "GBuffer":
         return GBuffer(**{k: torch.cat([getattr(p, k) for p in parts]) for k in GBuffer.__dataclass_fields__})
-
-    @property
-    def nbytes(self) -> int:
-        return sum(getattr(self, k).element_size() * getattr(self, k).numel() for k in self.__dataclass_fields__)
 
 
 GBUFFER_BYTES_PER_RECORD = 4 * 24 + 1 + 8 + 8  # float32 fields + parallel + pixel + frame

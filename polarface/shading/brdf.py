@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-
 from torch import Tensor
 
 from polarface.shading.diffuse import ambient, ashikhmin_shirley_diffuse, lambertian_diffuse
