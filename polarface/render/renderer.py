@@ -66,7 +66,19 @@ def render(
     visibility: Bool[Tensor, " N"] | None = None,
 ) -> RenderOutput:
     """Predicted linear values for every record of `gb` (see the module docstring)."""
-    tex = sample_textures(textures, gb, filtering)
+    return shade(sample_textures(textures, gb, filtering), gb, material, lighting, visibility=visibility)
+
+
+def shade(
+    tex: dict[str, Float[Tensor, "N _"]],
+    gb: GBuffer,
+    material: Material,
+    lighting: Lighting,
+    *,
+    visibility: Bool[Tensor, " N"] | None = None,
+) -> RenderOutput:
+    """`render` from the maps' values already looked up at every record (`sample_textures`): the image
+    formation per record. The Gauss-Newton solver differentiates it with respect to those values."""
     n = apply_normal_map(tex["normal"], gb.normal, gb.tangent, gb.tangent_sign)
     terms = evaluate_brdf(tex["diffuse_albedo"], tex["specular_gain"], tex["ambient"], n, gb.w_i, gb.w_o, material)
     terms = terms.observed(gb.parallel, lighting.diffuse_scale_parallel)

@@ -58,3 +58,82 @@ def sample_trilinear(texture: Float[Tensor, "C H W"], uv: Float[Tensor, "N 2"], 
             continue
         out = out.index_add(0, idx, wk[idx, None].to(tex.dtype) * sample_bilinear(tex, uv[idx]))
     return out
+
+
+
+
+class LookupAdjoint:
+    """The transpose of lookups, summed over calls: `add(values, uv, level)` for every chunk of records,
+    then `total()` — texel-major (R*R, C), row k = row * R + column (row 0 = v = 1) holding
+    sum_r w_rk values_r, w_rk the weight texel k has in record r's lookup of an (C,R,R) texture:
+    `sample_trilinear` at `level`, or `sample_bilinear` when `level` is None. A coarse mip texel is the box
+    mean of its 2^l x 2^l finest texels, so its share goes to each of them divided by 4^l (summed per
+    level, spread once in `total`). A resolution that does not halve exactly down the pyramid takes the
+    adjoint by autograd through the lookup itself. tests/test_gauss_newton.py checks both against autograd."""
+
+    def __init__(self, resolution: int, channels: int, dtype=torch.float32, device=None):
+        self.r, self.c, self.dtype, self.device = resolution, channels, dtype, device
+        self.levels: list[Tensor] = []
+
+    def _level(self, k: int) -> Tensor:
+        while len(self.levels) <= k:
+            s = max(1, self.r >> len(self.levels))
+            self.levels.append(torch.zeros(s * s, self.c, dtype=self.dtype, device=self.device))
+        return self.levels[k]
+
+    def add(self, values: Float[Tensor, "N C"], uv: Float[Tensor, "N 2"], level: Float[Tensor, " N"] | None) -> None:
+        r = self.r
+        if level is None:
+            _bilinear_adjoint(self._level(0), values, uv, r)
+            return
+        n_levels = int(torch.ceil(level.max()).item()) + 1 if level.numel() else 1
+        n_levels = min(n_levels, int(math.floor(math.log2(r))) + 1)
+        if r % (1 << (n_levels - 1)):
+            self._level(0).add_(_autograd_adjoint(values, uv, r, level.clamp(0.0, n_levels - 1)))
+            return
+        level = level.clamp(0.0, n_levels - 1)
+        for k in range(n_levels):
+            wk = (1.0 - (level - k).abs()).clamp_min(0.0)
+            idx = torch.nonzero(wk > 0, as_tuple=True)[0]
+            if idx.numel():
+                _bilinear_adjoint(self._level(k), values[idx] * wk[idx, None].to(values.dtype), uv[idx], r >> k)
+
+    def total(self) -> Float[Tensor, "RR C"]:
+        out = self._level(0) if len(self.levels) == 1 else None
+        for k in range(len(self.levels) - 1, -1, -1):  # coarse to fine: out = up(out) / 4 + level k
+            if out is not None and k < len(self.levels) - 1:
+                s = self.r >> (k + 1)
+                out = out.view(s, s, self.c).repeat_interleave(2, 0).repeat_interleave(2, 1).reshape(4 * s * s, self.c)
+                out = out / 4.0 + self.levels[k]
+            elif out is None:
+                out = self.levels[k]
+        return out
+
+
+def lookup_adjoint(values: Float[Tensor, "N C"], uv: Float[Tensor, "N 2"], resolution: int,
+                   level: Float[Tensor, " N"] | None = None) -> Float[Tensor, "RR C"]:
+    """`LookupAdjoint` of one set of records."""
+    acc = LookupAdjoint(resolution, values.shape[1], values.dtype, values.device)
+    acc.add(values, uv, level)
+    return acc.total()
+
+def _bilinear_adjoint(acc: Tensor, values: Tensor, uv: Tensor, r: int) -> None:
+    """Add each record's values onto its four bilinear taps of `acc` (R*R, C), border-clamped as
+    grid_sample's "border" padding with align_corners=False."""
+    x = uv[:, 0].to(values.dtype) * r - 0.5
+    y = (1.0 - uv[:, 1].to(values.dtype)) * r - 0.5
+    x0, y0 = torch.floor(x), torch.floor(y)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    x0, y0 = x0.long(), y0.long()
+    for dx, wx in ((0, 1.0 - fx), (1, fx)):
+        for dy, wy in ((0, 1.0 - fy), (1, fy)):
+            xi = (x0 + dx).clamp(0, r - 1)
+            yi = (y0 + dy).clamp(0, r - 1)
+            acc.index_add_(0, yi * r + xi, values * (wx * wy))  # (index_put_ accumulate: not deterministic on CPU)
+
+
+def _autograd_adjoint(values: Tensor, uv: Tensor, r: int, level: Tensor) -> Tensor:
+    z = torch.zeros(values.shape[1], r, r, dtype=values.dtype, device=values.device, requires_grad=True)
+    with torch.enable_grad():
+        (grad,) = torch.autograd.grad(sample_trilinear(z, uv, level), z, grad_outputs=values)
+    return grad.reshape(values.shape[1], r * r).T
