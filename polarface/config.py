@@ -19,6 +19,10 @@ class ScheduleConfig:
     lr0: float = 1e-3  # Adam learning rate at the start of every level
     lr_decay: float = 1e-3  # lr = lr0 * 10^(-lr_decay * t), t the iteration within the level
     batch_frames: int = 4
+    # --solver gn: full passes over the level's records (each one iteration), stopping when the level's
+    # loss fell by less than gn_rel_tol over the last accepted step, or after gn_iterations
+    gn_iterations: int = 40
+    gn_rel_tol: float = 1e-3
 
 
 @dataclass(frozen=True)
@@ -29,6 +33,12 @@ class FitConfig:
     seed: int = 0
     device: str = "cpu"
     filtering: str = "trilinear"  # texture lookups while fitting: "trilinear" (mip-mapped) or "bilinear"
+    # "adam": the paper's stochastic Adam on 4-frame batches; "gn": damped Gauss-Newton, full passes
+    # (polarface.optim.gauss_newton)
+    solver: str = "adam"
+    # solver gn: weight of the evidence prior (polarface.optim.gauss_newton.Prior), relative to the median
+    # texel's curvature; 0 fits the paper's loss alone
+    evidence_prior: float = 0.01
     backend: str = "reference"  # batch loss: "reference" (render + autograd) or "fast" (fused numba kernel, CPU)
     gbuffer_cache_mb: float = 2048.0  # keep a level's records decoded (~113 B each) when they fit in this
     silhouette_band: int = 3  # pixels this close to the mesh outline are not used

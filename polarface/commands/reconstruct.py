@@ -37,12 +37,18 @@ def _saved_choices(a) -> tuple[str, object]:
 
 
 def run(a) -> None:
+    from polarface.errors import InputError
     from polarface.failures import Failure, append_trace, explain
     from polarface.geometry.capture_geometry import load_capture
     from polarface.jobs.plan import format_plan, make_plan, memory_alternatives, span
     from polarface.jobs.reconstruct import check_run_dir, reconstruct
 
-    overrides = {"seed": a.seed, "backend": a.backend, "fit_exposure": a.fit_exposure}
+    overrides = {"seed": a.seed, "backend": a.backend, "fit_exposure": a.fit_exposure, "solver": a.solver}
+    if a.evidence_prior is not None:
+        overrides["evidence_prior"] = a.evidence_prior
+    if a.solver == "gn" and a.fit_exposure != "off":
+        raise InputError(a.capture, "--solver gn cannot fit per-frame exposure yet", key="--fit-exposure",
+                         expected="--fit-exposure off with --solver gn, or --solver adam")
     if a.max_iterations:
         overrides["max_iterations"] = a.max_iterations
     if a.min_iterations is not None:
@@ -76,7 +82,7 @@ def run(a) -> None:
         metrics = reconstruct(capture, a.out, plan.cfg, resume=a.resume, progress=show_progress(a),
                               plan_text=text, allow_outside_paths=a.allow_outside_paths)
     except Exception as e:
-        from polarface.errors import InputError, OutputError
+        from polarface.errors import OutputError
         from polarface.stop_signals import StopRequested
 
         if isinstance(e, InputError | OutputError | StopRequested):  # each says what to do in one line
@@ -139,6 +145,12 @@ def add_parser(subparsers) -> None:
     s.add_argument("--backend", choices=("reference", "fast"), default="reference",
                    help="batch loss: reference (PyTorch autograd, any device) or fast (a fused numba kernel with an "
                         "analytic backward, CPU; the same equations, docs/reconstruction.md) (default: reference)")
+    s.add_argument("--solver", choices=("adam", "gn"), default="adam",
+                   help="adam: the paper's Adam on 4-frame batches; gn: damped Gauss-Newton on full passes over each "
+                        "level's records with an evidence prior (docs/reconstruction.md, \"Solvers\") (default: adam)")
+    s.add_argument("--evidence-prior", type=float, default=None, metavar="W",
+                   help="--solver gn: weight of the prior that holds thinly seen texels near the coarser level's "
+                        "value, relative to the median texel's curvature; 0 fits the paper's loss alone (default: 0.01)")
     s.add_argument("--fit-exposure", choices=("off", "gain", "gain_wb"), default="off",
                    help="fit one exposure gain per training frame (gain_wb: one per frame and RGB channel, white "
                         "balance), mean fixed to 1 per step, for phones that cannot lock exposure / white balance; "

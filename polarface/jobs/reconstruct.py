@@ -25,6 +25,7 @@ from polarface.io.run_lock import LOCK_NAME, claim_run_dir
 from polarface.io.run_metrics import EvidenceMetrics, LevelMetrics, RunMetrics, StepMetrics, ViewsMetrics
 from polarface.optim.checkpoint import load_checkpoint, save_checkpoint
 from polarface.optim.fit import FitInterrupted, LevelState, fit_level, level_data
+from polarface.optim.gauss_newton import fit_level_gn
 from polarface.optim.params import FitVariables
 from polarface.optim.phases import phases_for
 from polarface.peak_memory import cuda_peak_mb, peak_rss_mb
@@ -239,11 +240,12 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
 
             with stopper.deferring():  # a signal stops at the next iteration, after a checkpoint
                 try:
-                    result = fit_level(variables, phase, data, mesh_t, frames_t, light, cfg, res, state=lstate,
-                                       seed=cfg.seed * 1000 + pi * 100 + li,
-                                       checkpoint=lambda ls, pi=pi, li=li: save(pi, li, ls), stop_check=stop_check,
-                                       stop_requested=lambda: stopper.requested is not None,
-                                       progress=progress, desc=f"{phase.name} {res}px")
+                    fit = fit_level_gn if cfg.solver == "gn" else fit_level
+                    result = fit(variables, phase, data, mesh_t, frames_t, light, cfg, res, state=lstate,
+                                 seed=cfg.seed * 1000 + pi * 100 + li,
+                                 checkpoint=lambda ls, pi=pi, li=li: save(pi, li, ls), stop_check=stop_check,
+                                 stop_requested=lambda: stopper.requested is not None,
+                                 progress=progress, desc=f"{phase.name} {res}px")
                 except FitInterrupted:
                     if stopper.requested is not None:
                         raise StopRequested(stopper.requested) from None

@@ -1,0 +1,460 @@
+r"""The second-order solver of one coarse-to-fine level (``--solver gn``): damped Gauss-Newton on the
+IRLS form of the weighted L1 loss (eq. (6)), with a separable per-texel bound on the texture block
+and an exact Schur complement for the global values (α, the parallel diffuse scale).
+
+Each iteration is one pass over *all* of the level's records, so the loss the stopping rule and the
+step control compare is the level's whole objective (no batch noise):
+
+1. look the maps up at every record (`sample_textures`), make the looked-up values ``p_r`` the
+   variables and shade them with the renderer's own image formation (`shade`); the weighted residual
+   ``e_r = W_r (value_r − target_r)`` and its Jacobian ``J_r = ∂e_r/∂(p_r, globals)`` (3 backward passes);
+2. IRLS: ``|e| ≤ e²/(2 max(|e₀|, δ)) + |e₀|/2`` at the current residual ``e₀`` — weights ``ω = 1/max(|e₀|, δ)``,
+   δ = ``IRLS_FLOOR`` × the mean ``|e₀|``;
+3. per record ``A_r = J_rᵀ ω J_r``, ``b_r = J_rᵀ ω e_r``. A lookup ``p_r = Σ_k w_rk θ_k`` is a convex
+   combination of texels (bilinear taps on one or two mip levels, ``Σ_k w_rk = 1``), so by Jensen
+   ``(Σ_k w_rk δ_k)ᵀ A (Σ_k w_rk δ_k) ≤ Σ_k w_rk δ_kᵀ A δ_k``: ``H_k = Σ_r w_rk A_r`` (the lookup's
+   adjoint applied to ``A_r``, `lookup_adjoint`) bounds the texture block from above and decouples the
+   texels; the gradient ``g_k = Σ_r w_rk b_r`` and the texture–global coupling ``C_k = Σ_r w_rk J_rᵀ ω J_{g,r}``
+   are exact. The ambient map's regularizers (TV, L1) enter with the same kind of bound;
+4. Levenberg–Marquardt: ``(H + λ diag H + μ) δ = −g``, one small system per texel, the globals by the
+   Schur complement ``S = H_gg − Σ_k C_kᵀ H_k⁻¹ C_k``; a step that does not lower the level's loss is
+   undone and λ raised, an accepted one lowers λ; then the same projection as after an Adam step.
+
+Without the bound (``H_k = Σ w_rk² A_r``, plain Jacobi) steps overshoot wherever neighbouring texels move
+together; with it, smooth corrections take full steps and texel-scale ones shorter ones, which the
+coarse-to-fine levels make up for.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable
+
+import torch
+
+from polarface.config import FitConfig
+from polarface.geometry.gbuffer import FrameTable, GBuffer, MeshTensors, decode
+from polarface.optim.fit import FitInterrupted, LevelData, LevelResult, LevelState
+from polarface.optim.losses import l1_toward_zero, total_variation
+from polarface.optim.params import FitVariables
+from polarface.optim.phases import Phase
+from polarface.optim.weights import observation_weight
+from polarface.progress import progress as progress_bar
+from polarface.render.renderer import Lighting, sample_textures, shade
+from polarface.shading.brdf import Material
+from polarface.textures.sampling import LookupAdjoint, mip_level
+from polarface.textures.texture_set import TEXTURE_CHANNELS, TEXTURE_NAMES
+
+GLOBAL_CHANNELS = {"roughness_blend": 1, "diffuse_scale_parallel": 3}
+IRLS_FLOOR = 0.05  # δ of the IRLS weights, as a fraction of the mean |residual| of the previous pass
+AMBIENT_FLOOR = 1e-3  # the same floor for the ambient regularizers' |k_a| and |Δk_a| (below it they act
+# as a quadratic: with a smaller floor, IRLS pins k_a = 0 where it starts)
+MAX_NORMAL_STEP = 0.2  # a texel's whole step is shortened so its normal-map change is at most this long
+LAMBDA0, LAMBDA_MIN, LAMBDA_MAX = 1e-3, 1e-6, 1e6
+# the per-texel bound over-estimates the curvature of texel-scale changes (up to the number of taps a
+# record has), so steps that keep being accepted undamped are lengthened by up to MAX_BOOST
+MAX_BOOST, BOOST_RATE = 3.0, 1.5
+CHUNK_RECORDS = 1 << 17  # records shaded and differentiated at once (memory ~ 2 kB a record)
+CHUNK_TEXELS = 1 << 17
+_DEBUG = __import__("os").environ.get("POLARFACE_GN_DEBUG") == "1"  # texels whose systems are solved at once
+
+
+class Layout:
+    """Where each trainable map and global sits in a texel's parameter vector (P) and the globals' (G)."""
+
+    def __init__(self, trainable: tuple[str, ...]):
+        unsupported = [k for k in trainable if k not in TEXTURE_CHANNELS and k not in GLOBAL_CHANNELS]
+        if unsupported:
+            raise ValueError(f"solver 'gn' cannot fit {', '.join(unsupported)} (use --solver adam)")
+        self.maps = tuple(k for k in TEXTURE_NAMES if k in trainable)
+        self.globals = tuple(k for k in GLOBAL_CHANNELS if k in trainable)
+        self.map_slices, self.global_slices = {}, {}
+        o = 0
+        for k in self.maps:
+            self.map_slices[k] = slice(o, o + TEXTURE_CHANNELS[k])
+            o += TEXTURE_CHANNELS[k]
+        self.P = o
+        o = 0
+        for k in self.globals:
+            self.global_slices[k] = slice(o, o + GLOBAL_CHANNELS[k])
+            o += GLOBAL_CHANNELS[k]
+        self.G = o
+        self.triu = torch.triu_indices(self.P, self.P)
+        self.n_sym = self.triu.shape[1]
+        self.diag = torch.nonzero(self.triu[0] == self.triu[1], as_tuple=True)[0]  # packed index of (i, i)
+
+    @property
+    def channels(self) -> int:
+        """Channels of the per-texel accumulator: packed H (P(P+1)/2), g (P), C (P·G)."""
+        return self.n_sym + self.P + self.P * self.G
+
+
+class NormalEquations:
+    """One pass's sums: per texel (R*R, channels; `Layout.channels`) and for the globals, scaled to the loss (mean over
+    3 × records), and the level's loss at the point they were taken."""
+
+    def __init__(self, tex: torch.Tensor, h_gg: torch.Tensor, g_g: torch.Tensor, loss: float, mean_abs: float,
+                 floor: float | None):
+        self.tex, self.h_gg, self.g_g, self.loss, self.mean_abs = tex, h_gg, g_g, loss, mean_abs
+        self.floor = floor  # the IRLS floor δ they were taken with (None: each chunk's own)
+
+
+def _record_chunks(data: LevelData, mesh: MeshTensors, frames: FrameTable):
+    n = len(data.records)
+    dev = data.records.tri.device
+    for s in range(0, n, CHUNK_RECORDS):
+        idx = torch.arange(s, min(n, s + CHUNK_RECORDS), device=dev)
+        if data.gbuffer is not None:
+            yield data.gbuffer.select(idx)
+        else:
+            yield decode(data.records.select(idx), mesh, frames)
+
+
+def _residual(variables: FitVariables, layout: Layout, gb: GBuffer, samples: dict, light_rgb: torch.Tensor,
+              cfg: FitConfig, resolution: int, with_leaves: bool):
+    """Weighted residual (N,3) of the chunk and the leaves it is differentiated against (maps' looked-up
+    values, then per-record copies of the globals)."""
+    n = len(gb)
+    t = variables.tensors
+    leaves = []
+    looked = dict(samples)
+    if with_leaves:
+        for k in layout.maps:
+            looked[k] = samples[k].detach().requires_grad_(True)
+            leaves.append(looked[k])
+    alpha = t["roughness_blend"].detach()
+    s_par = t["diffuse_scale_parallel"].detach()
+    if with_leaves and "roughness_blend" in layout.globals:
+        alpha = alpha.reshape(1, 1).expand(n, 1).clone().requires_grad_(True)
+        leaves.append(alpha)
+    if with_leaves and "diffuse_scale_parallel" in layout.globals:
+        s_par = s_par.reshape(1, 3).expand(n, 3).clone().requires_grad_(True)
+        leaves.append(s_par)
+    material = Material(alpha, cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel)
+    out = shade(looked, gb, material, Lighting(light_rgb, s_par))
+    value = out.value
+    gain = variables.frame_gain(gb.frame)
+    if gain is not None:
+        value = value * gain
+    w = observation_weight(gb.normal, gb.w_o, gb.log2_footprint, resolution, cfg.coarse_to_fine)
+    return w * (value - gb.target), leaves
+
+
+class Prior:
+    """The evidence prior of a level: ½ Σ_k Σ_p τ_p (θ_kp − c_kp)², c the maps the level started from (the
+    coarser level's answer, upsampled; flat normals at the first), τ_p = `evidence_prior` × the median
+    over seen texels of H_k,pp at the level's start. A texel with much evidence barely feels it; one whose
+    records fix some direction poorly (seen once, grazing, at a chart border) stays near its neighbourhood's
+    coarse value instead of taking whatever value those few records allow."""
+
+    def __init__(self, tau: torch.Tensor, center: dict[str, torch.Tensor]):
+        self.tau, self.center = tau, center  # (P,), map -> (C,R,R)
+
+    @classmethod
+    def at_start(cls, eq: "NormalEquations", layout: Layout, variables: FitVariables, weight: float,
+                 cover: torch.Tensor) -> "Prior":
+        seen = cover.reshape(-1) > 0
+        diag = eq.tex[:, layout.diag][seen]
+        tau = weight * (diag.median(dim=0).values if len(diag) else torch.zeros(layout.P, dtype=eq.tex.dtype))
+        return cls(tau.to(eq.tex.dtype), {k: variables.tensors[k].detach().clone() for k in layout.maps})
+
+    def add(self, acc: torch.Tensor, layout: Layout, variables: FitVariables) -> float:
+        """Add the prior's gradient and curvature to the per-texel sums; returns its value."""
+        value = 0.0
+        for k, sl in layout.map_slices.items():
+            d = (variables.tensors[k].detach() - self.center[k]).reshape(sl.stop - sl.start, -1)  # (C, R*R)
+            tau = self.tau[sl][:, None]
+            for j, p in enumerate(range(sl.start, sl.stop)):
+                acc[:, layout.diag[p]] += tau[j]
+                acc[:, layout.n_sym + p] += tau[j] * d[j]
+            value += 0.5 * float((tau * d.square()).sum())
+        return value
+
+    def value(self, layout: Layout, variables: FitVariables) -> float:
+        return sum(0.5 * float((self.tau[sl][:, None] * (variables.tensors[k].detach() - self.center[k])
+                                .reshape(sl.stop - sl.start, -1).square()).sum()) for k, sl in layout.map_slices.items())
+
+
+def level_loss(variables: FitVariables, phase: Phase, chunks: Callable[[], Iterable[GBuffer]],
+               light_rgb: torch.Tensor, cfg: FitConfig, resolution: int, prior: Prior | None = None) -> float:
+    """The level's whole objective at the current variables: mean |W (value − target)| over every record
+    and channel (eq. (6)), plus the ambient regularizers when the step trains k_a."""
+    layout = Layout(phase.trainable)
+    total, n = 0.0, 0
+    tex = variables.textures()
+    with torch.no_grad():
+        for gb in chunks():
+            e, _ = _residual(variables, layout, gb, sample_textures(tex, gb, cfg.filtering), light_rgb, cfg,
+                             resolution, with_leaves=False)
+            total += float(e.abs().sum(dtype=torch.float64))
+            n += e.numel()
+        extra = 0.0 if prior is None else prior.value(layout, variables)
+        return total / max(n, 1) + _regularizer(variables, phase, cfg) + extra
+
+
+def _regularizer(variables: FitVariables, phase: Phase, cfg: FitConfig) -> float:
+    if "ambient" not in phase.trainable:
+        return 0.0
+    ka = variables.tensors["ambient"]
+    return float((cfg.ambient_tv_weight * total_variation(ka) + cfg.ambient_l1_weight * l1_toward_zero(ka)).detach())
+
+
+def normal_equations(variables: FitVariables, phase: Phase, chunks: Callable[[], Iterable[GBuffer]],
+                     light_rgb: torch.Tensor, cfg: FitConfig, resolution: int, irls_floor: float | None,
+                     prior: Prior | None = None) -> NormalEquations:
+    """One pass over the level's records (`chunks()` yields them as G-buffers): the IRLS Gauss-Newton
+    sums (module docstring, steps 1-3). `irls_floor`: δ of the IRLS weights (None: from each chunk's own
+    mean |residual|)."""
+    layout = Layout(phase.trainable)
+    P, G = layout.P, layout.G
+    dev = variables.tensors["diffuse_albedo"].device
+    dtype = variables.tensors["diffuse_albedo"].dtype
+    adjoint = LookupAdjoint(resolution, layout.channels, dtype, dev)
+    h_gg = torch.zeros(G, G, dtype=torch.float64, device=dev)
+    g_g = torch.zeros(G, dtype=torch.float64, device=dev)
+    iu0, iu1 = layout.triu[0].to(dev), layout.triu[1].to(dev)
+    tex = variables.textures()
+    total, n_vals = 0.0, 0
+    for gb in chunks():
+        with torch.no_grad():
+            samples = sample_textures(tex, gb, cfg.filtering)
+        with torch.enable_grad():
+            e, leaves = _residual(variables, layout, gb, samples, light_rgb, cfg, resolution, with_leaves=True)
+            go = torch.zeros((3,) + e.shape, dtype=e.dtype, device=e.device)
+            for c in range(3):
+                go[c, :, c] = 1.0
+            grads = torch.autograd.grad(e, leaves, go, is_grads_batched=True, allow_unused=True)
+            J = torch.cat([g if g is not None else torch.zeros((3,) + v.shape, dtype=v.dtype, device=v.device)
+                           for g, v in zip(grads, leaves)], 2).transpose(0, 1)  # (N, 3, P + G)
+        e = e.detach()
+        del grads, leaves
+        abs_e = e.abs()
+        total += float(abs_e.sum(dtype=torch.float64))
+        n_vals += e.numel()
+        floor = irls_floor if irls_floor is not None else IRLS_FLOOR * float(abs_e.mean())
+        omega = 1.0 / abs_e.clamp_min(max(floor, 1e-12))  # (N, 3)
+        Jt, Jg = J[:, :, :P], J[:, :, P:]
+        wJt = Jt * omega[:, :, None]
+        per_record = [torch.einsum("ncp,ncq->npq", wJt, Jt)[:, iu0, iu1],  # packed A_r
+                      (wJt * e[:, :, None]).sum(1)]  # b_r
+        if G:
+            per_record.append(torch.einsum("ncp,ncg->npg", wJt, Jg).reshape(len(e), P * G))  # C_r
+            wJg = Jg * omega[:, :, None]
+            h_gg += torch.einsum("ncg,nch->gh", wJg, Jg).double()
+            g_g += (wJg * e[:, :, None]).sum((0, 1)).double()
+        level = mip_level(gb.log2_footprint, resolution) if cfg.filtering == "trilinear" else None
+        adjoint.add(torch.cat(per_record, 1), gb.uv, level)
+    acc = adjoint.total()
+    scale = 1.0 / max(n_vals, 1)
+    acc *= scale
+    h_gg *= scale
+    g_g *= scale
+    loss = total * scale
+    if "ambient" in phase.trainable:
+        loss += _add_ambient_regularizer(acc, layout, variables, cfg)
+    if prior is not None:
+        loss += prior.add(acc, layout, variables)
+    return NormalEquations(acc, h_gg, g_g, loss, total / max(n_vals, 1), irls_floor)
+
+
+def _add_ambient_regularizer(acc: torch.Tensor, layout: Layout, variables: FitVariables, cfg: FitConfig) -> float:
+    """Add the ambient regularizers' gradient and a diagonal bound of their IRLS curvature to the
+    per-texel sums; returns their value. TV: a pair (k, j) with weight c on |θ_k − θ_j| has IRLS
+    curvature (c/|d₀|)·[[1, −1], [−1, 1]] ≤ (2c/|d₀|)·I; L1: c/|θ₀|."""
+    ka = variables.tensors["ambient"].detach()
+    tv, l1 = cfg.ambient_tv_weight, cfg.ambient_l1_weight
+    dx = ka[:, :, 1:] - ka[:, :, :-1]
+    dy = ka[:, 1:, :] - ka[:, :-1, :]
+    # the gradient of total_variation and l1_toward_zero (means of |.|; sign(0) = 0 as autograd's)
+    grad = l1 * torch.sign(ka) / ka.numel()
+    gx = tv * torch.sign(dx) / dx.numel()
+    gy = tv * torch.sign(dy) / dy.numel()
+    grad[:, :, 1:] += gx
+    grad[:, :, :-1] -= gx
+    grad[:, 1:, :] += gy
+    grad[:, :-1, :] -= gy
+    value = float(tv * (dx.abs().mean() + dy.abs().mean()) + l1 * ka.abs().mean())
+    curv = l1 / ka.numel() / ka.abs().clamp_min(AMBIENT_FLOOR)
+    cx = 2.0 * tv / dx.numel() / dx.abs().clamp_min(AMBIENT_FLOOR)
+    curv[:, :, 1:] += cx
+    curv[:, :, :-1] += cx
+    cy = 2.0 * tv / dy.numel() / dy.abs().clamp_min(AMBIENT_FLOOR)
+    curv[:, 1:, :] += cy
+    curv[:, :-1, :] += cy
+    sl = layout.map_slices["ambient"]
+    for j, p in enumerate(range(sl.start, sl.stop)):
+        acc[:, layout.diag[p]] += curv[j].reshape(-1)
+        acc[:, layout.n_sym + p] += grad[j].reshape(-1)
+    return value
+
+
+def solve_step(eq: NormalEquations, layout: Layout, lam: float, cover: torch.Tensor, boost: float = 1.0
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The damped step (module docstring, step 4): (P, R, R) for the maps (0 off `cover`) and (G,) for
+    the globals; `boost` > 1 lengthens it (over-relaxation, for when the bound is loose)."""
+    P, G = layout.P, layout.G
+    R = cover.shape[-1]
+    dev = eq.tex.device
+    flat = eq.tex
+    texels = torch.nonzero(cover.reshape(-1) > 0, as_tuple=True)[0]
+    step_t = torch.zeros(P, R * R, dtype=eq.tex.dtype, device=dev)
+    iu0, iu1 = layout.triu[0].to(dev), layout.triu[1].to(dev)
+    eye = torch.eye(P, dtype=torch.float64, device=dev)
+    pieces = []  # per texel chunk: texels, H⁻¹g (M,P), H⁻¹C (M,P,G)
+    s_mat = eq.h_gg.clone()
+    s_rhs = -eq.g_g.clone()
+    for s in range(0, len(texels), CHUNK_TEXELS):
+        idx = texels[s:s + CHUNK_TEXELS]
+        cols = flat[idx].double()  # (M, channels)
+        H = torch.zeros(len(idx), P, P, dtype=torch.float64, device=dev)
+        H[:, iu0, iu1] = cols[:, :layout.n_sym]
+        H[:, iu1, iu0] = cols[:, :layout.n_sym]
+        g = cols[:, layout.n_sym:layout.n_sym + P]
+        d = torch.diagonal(H, dim1=1, dim2=2)
+        mu = 1e-6 * d.mean(1, keepdim=True) + 1e-12
+        H = H + torch.diag_embed(lam * d + mu)
+        L, info = torch.linalg.cholesky_ex(H)
+        if bool((info > 0).any()):  # not positive definite in rounding: more damping there
+            bad = info > 0
+            L[bad] = torch.linalg.cholesky(H[bad] + eye * (1e-3 * d[bad].mean(1, keepdim=True)[:, :, None] + 1e-9))
+        rhs = g[:, :, None]
+        if G:
+            C = cols[:, layout.n_sym + P:].reshape(len(idx), P, G)
+            rhs = torch.cat([rhs, C], 2)
+        X = torch.cholesky_solve(rhs, L)
+        hg = X[:, :, 0]
+        if G:
+            hc = X[:, :, 1:]
+            s_mat -= torch.einsum("mpg,mph->gh", C, hc)
+            s_rhs += torch.einsum("mpg,mp->g", C, hg)
+            pieces.append((idx, hg, hc))
+        else:
+            step_t[:, idx] = (-hg).T.to(step_t.dtype)
+    step_g = torch.zeros(G, dtype=torch.float64, device=dev)
+    if G:
+        dg = torch.diagonal(eq.h_gg)
+        s_mat = s_mat + torch.diag(lam * dg + 1e-9 * dg.mean() + 1e-15)
+        step_g = torch.linalg.solve(s_mat, s_rhs)
+        for idx, hg, hc in pieces:
+            step_t[:, idx] = (-(hg + hc @ step_g)).T.to(step_t.dtype)
+    if boost != 1.0:
+        step_t *= boost
+        step_g = step_g * boost
+    if "normal" in layout.map_slices:  # per-texel trust region: the shading is far from linear in n
+        length = step_t[layout.map_slices["normal"]].norm(dim=0)
+        step_t *= (MAX_NORMAL_STEP / length.clamp_min(MAX_NORMAL_STEP))[None]
+    return step_t.reshape(P, R, R), step_g
+
+
+def _apply(variables: FitVariables, layout: Layout, step_t: torch.Tensor, step_g: torch.Tensor) -> None:
+    t = variables.tensors
+    with torch.no_grad():
+        for k, sl in layout.map_slices.items():
+            t[k] += step_t[sl]
+        for k, sl in layout.global_slices.items():
+            t[k] += step_g[sl].to(t[k].dtype).reshape(t[k].shape)
+    variables.project()
+
+
+def _snapshot(variables: FitVariables, layout: Layout) -> dict[str, torch.Tensor]:
+    return {k: variables.tensors[k].detach().clone() for k in layout.maps + layout.globals}
+
+
+def _restore(variables: FitVariables, snap: dict[str, torch.Tensor]) -> None:
+    for k, v in snap.items():
+        variables.tensors[k] = v.clone()
+
+
+def converged_gn(history: list[float], cfg: FitConfig) -> bool:
+    """The last two iterations' steps were both accepted (a rejected one repeats the loss before it) and
+    the last lowered the level's loss by less than gn_rel_tol: a step that was not cut back by damping
+    found little left to gain."""
+    if len(history) < 3 or not history[-3] > history[-2] > history[-1]:
+        return False
+    return (history[-2] - history[-1]) < cfg.schedule.gn_rel_tol * abs(history[-2])
+
+
+def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: MeshTensors, frames: FrameTable,
+                 light_rgb: torch.Tensor, cfg: FitConfig, resolution: int, *, state: LevelState, seed: int = 0,
+                 checkpoint=None, stop_check=None, stop_requested=None, progress: bool = True,
+                 desc: str = "") -> LevelResult:
+    """`fit_level`'s contract with the Gauss-Newton iteration. `state.history` holds the level's loss at
+    the accepted point after every iteration; `state.optimizer` the damping λ, the accepted point and
+    its loss, so a resumed level continues exactly."""
+    layout = Layout(phase.trainable)
+    variables.set_trainable(())
+    chunks = lambda: _record_chunks(data, mesh, frames)  # noqa: E731
+    cover = data.touched
+    sched = cfg.schedule
+    t0 = time.perf_counter()
+    last_ckpt = time.monotonic()
+    lam, boost, floor, prior = LAMBDA0, 1.0, None, None
+    best: dict[str, torch.Tensor] | None = None
+    eq: NormalEquations | None = None
+    if state.optimizer is not None:  # resumed: back to the accepted point, whose sums are taken again
+        lam, boost = float(state.optimizer["gn_lambda"]), float(state.optimizer["gn_boost"])
+        floor = state.optimizer["gn_floor"]
+        if state.optimizer["gn_tau"] is not None:
+            prior = Prior(state.optimizer["gn_tau"].to(variables.tensors["normal"].device),
+                          {k: v.to(variables.tensors[k].device) for k, v in state.optimizer["gn_center"].items()})
+        best = {k: v.to(variables.tensors[k].device) for k, v in state.optimizer["gn_accepted"].items()}
+        _restore(variables, best)
+    bar = progress_bar(total=sched.gn_iterations, initial=state.iteration, desc=desc, unit="it", enabled=progress)
+    done = converged_gn(state.history, cfg) or len(data.records) == 0
+    if best is not None and not done:
+        eq = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
+        _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost))
+        floor = IRLS_FLOOR * eq.mean_abs
+    while not done and state.iteration < sched.gn_iterations:
+        trial = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
+        if eq is None and prior is None and cfg.evidence_prior > 0:  # the level's first pass: θ = c, value 0
+            prior = Prior.at_start(trial, layout, variables, cfg.evidence_prior, cover)
+            prior.add(trial.tex, layout, variables)
+        if not math.isfinite(trial.loss):
+            raise FloatingPointError(f"loss became {trial.loss} at iteration {state.iteration} of level {resolution}")
+        if eq is None or trial.loss < eq.loss:  # accept: the point and its sums
+            eq, best = trial, _snapshot(variables, layout)
+            if lam > LAMBDA_MIN:
+                lam = max(lam / 3.0, LAMBDA_MIN)
+            else:
+                boost = min(boost * BOOST_RATE, MAX_BOOST)
+        else:  # reject: back to the accepted point, more damping
+            _restore(variables, best)
+            if boost > 1.0:
+                boost = 1.0
+            else:
+                lam = min(lam * 4.0, LAMBDA_MAX)
+        if _DEBUG:
+            print(f"  it {state.iteration} trial {trial.loss:.6f} best {eq.loss:.6f} lam {lam:.1e} boost {boost}",
+                  flush=True)
+        del trial
+        floor = IRLS_FLOOR * eq.mean_abs
+        state.history.append(eq.loss)
+        state.iteration += 1
+        bar.update(1)
+        bar.set_postfix(loss=f"{eq.loss:.6f}", lam=f"{lam:.0e}")
+        done = converged_gn(state.history, cfg) or lam >= LAMBDA_MAX
+        if not done:
+            _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost))
+        if stop_check is not None:
+            stop_check()
+        state.optimizer = None
+        wants_stop = stop_requested is not None and stop_requested()
+        if checkpoint is not None and (wants_stop or time.monotonic() - last_ckpt >= 60.0 * cfg.checkpoint_minutes):
+            state.optimizer = {"gn_lambda": lam, "gn_boost": boost, "gn_floor": eq.floor,
+                               "gn_accepted": {k: v.cpu() for k, v in best.items()},
+                               "gn_tau": None if prior is None else prior.tau.cpu(),
+                               "gn_center": {} if prior is None else {k: v.cpu() for k, v in prior.center.items()}}
+            checkpoint(state)
+            last_ckpt = time.monotonic()
+        if wants_stop:
+            bar.close()
+            raise FitInterrupted(f"stop requested after iteration {state.iteration} of level {resolution}")
+    if best is not None:
+        _restore(variables, best)  # the last proposal was not evaluated: end on the accepted point
+    bar.close()
+    hist = state.history
+    return LevelResult(resolution, state.iteration, time.perf_counter() - t0, hist[-1] if hist else float("nan"),
+                       hist[0] if hist else float("nan"), converged_gn(hist, cfg), len(data.records),
+                       len(data.frame_ids), int(data.touched.sum()), [round(v, 7) for v in hist])

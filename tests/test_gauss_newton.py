@@ -1,0 +1,202 @@
+"""The Gauss-Newton solver (polarface.optim.gauss_newton) against autograd, in float64 on random G-buffers:
+the lookup's adjoint, the gradient in the normal equations (maps and globals), the per-texel bound on
+the texture block, and a step that lowers the loss; and a whole run that resumes exactly."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from polarface.config import make_config
+from polarface.optim import gauss_newton as gn
+from polarface.optim.losses import l1_toward_zero, total_variation
+from polarface.optim.params import FitVariables
+from polarface.optim.phases import phases_for
+from polarface.optim.weights import observation_weight
+from polarface.render.renderer import Lighting, render, sample_textures, shade
+from polarface.shading.brdf import Material
+from polarface.textures.sampling import LookupAdjoint, lookup_adjoint, sample_bilinear, sample_trilinear
+from polarface.textures.texture_set import TextureSet
+from tests.test_fast_backend import random_gbuffer, random_maps
+
+DT = torch.float64
+
+
+@pytest.mark.parametrize("resolution,top_level", [(16, 2.5), (64, 0.9), (48, 3.2)])
+def test_lookup_adjoint_is_the_lookups_transpose(resolution, top_level):
+    """<A* v, t> = <v, A t> for the trilinear and bilinear lookups (48: not halving exactly down the
+    pyramid, the autograd path), and chunked sums equal one call; float64, 1e-12 relative."""
+    gen = torch.Generator().manual_seed(1)
+    n, c = 3000, 4
+    uv = torch.rand(n, 2, generator=gen, dtype=DT) * 1.1 - 0.05  # some outside [0, 1]: border clamping
+    level = torch.rand(n, generator=gen, dtype=DT) * top_level
+    v = torch.randn(n, c, generator=gen, dtype=DT)
+    t = torch.randn(c, resolution, resolution, generator=gen, dtype=DT)
+    for lev, look in ((level, sample_trilinear(t, uv, level)), (None, sample_bilinear(t, uv))):
+        adj = lookup_adjoint(v, uv, resolution, lev)  # (R*R, C)
+        lhs = (adj * t.reshape(c, -1).T).sum()
+        rhs = (v * look).sum()
+        assert abs(float(lhs - rhs)) <= 1e-12 * float(rhs.abs() + 1)
+        acc = LookupAdjoint(resolution, c, DT)
+        for s in range(0, n, 700):
+            acc.add(v[s:s + 700], uv[s:s + 700], None if lev is None else lev[s:s + 700])
+        assert torch.allclose(acc.total(), adj, rtol=0, atol=1e-12)
+
+
+def _problem(step: str, seed: int = 0):
+    gen = torch.Generator().manual_seed(seed)
+    res = 16
+    gb = random_gbuffer(4000, gen, colocated=False, footprint_range=(-7.0, -3.5))
+    if step == "specular":
+        gb.parallel[:] = True
+    cfg = make_config("smoke", solver="gn", resolution=res)
+    phase = {p.name: p for p in phases_for(cfg)}[step]
+    maps = random_maps(res, gen)
+    v = FitVariables({**maps, "roughness_blend": torch.tensor(0.3, dtype=DT),
+                      "diffuse_scale_parallel": torch.tensor([0.9, 1.0, 1.1], dtype=DT)})
+    light = torch.tensor([3.0, 2.5, 2.0], dtype=DT)
+    return cfg, phase, v, gb, light, res
+
+
+def _data_loss(v: FitVariables, gb, light, cfg, res):
+    mat = Material(v.tensors["roughness_blend"], cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel)
+    out = render(v.textures(), gb, mat, Lighting(light, v.tensors["diffuse_scale_parallel"]), filtering=cfg.filtering)
+    w = observation_weight(gb.normal, gb.w_o, gb.log2_footprint, res, cfg.coarse_to_fine)
+    return (w * (out.value - gb.target)).abs().mean()
+
+
+@pytest.mark.parametrize("step", ["diffuse", "specular"])
+def test_normal_equations_gradient_is_the_losses(step):
+    """With a vanishing IRLS floor, g of the normal equations is the gradient of the level's L1 loss
+    (plus the ambient regularizers in the diffuse step) for every trained map and global; the loss is
+    level_loss's. float64, 1e-9 relative."""
+    cfg, phase, v, gb, light, res = _problem(step)
+    eq = gn.normal_equations(v, phase, lambda: [gb], light, cfg, res, irls_floor=1e-300)
+    layout = gn.Layout(phase.trainable)
+    leaves = {k: v.tensors[k].clone().requires_grad_(True) for k in layout.maps + layout.globals}
+    w = FitVariables({**v.tensors, **leaves})
+    for k, t in leaves.items():
+        w.tensors[k] = t
+    loss = _data_loss(w, gb, light, cfg, res)
+    if "ambient" in phase.trainable:
+        ka = w.tensors["ambient"]
+        loss = loss + cfg.ambient_tv_weight * total_variation(ka) + cfg.ambient_l1_weight * l1_toward_zero(ka)
+    grads = dict(zip(leaves, torch.autograd.grad(loss, list(leaves.values()))))
+    loss = loss.detach()
+    assert abs(eq.loss - float(loss)) <= 1e-12 * abs(float(loss))
+    assert abs(gn.level_loss(v, phase, lambda: [gb], light, cfg, res) - float(loss)) <= 1e-12 * abs(float(loss))
+    g_tex = eq.tex[:, layout.n_sym:layout.n_sym + layout.P]  # (R*R, P)
+    for k, sl in layout.map_slices.items():
+        want = grads[k].reshape(grads[k].shape[0], -1).T
+        assert torch.allclose(g_tex[:, sl], want, rtol=1e-9, atol=1e-9 * float(want.abs().max())), k
+    for k, sl in layout.global_slices.items():
+        assert torch.allclose(eq.g_g[sl], grads[k].reshape(-1), rtol=1e-9, atol=1e-15), k
+
+
+@pytest.mark.parametrize("step", ["diffuse", "specular"])
+def test_texel_bound_majorizes_the_gauss_newton_model(step):
+    """For random map directions δ, the separable bound sum_k δ_kᵀ H_k δ_k is at least the exact
+    Gauss-Newton curvature sum_r ω_r (J_r δ)² (forward-mode through lookup and shading), and is at most
+    a few times it for smooth δ (a bound, not a wild over-estimate)."""
+    cfg, phase, v, gb, light, res = _problem(step, seed=3)
+    cfg = replace(cfg, ambient_tv_weight=0.0, ambient_l1_weight=0.0)  # the data term's curvature alone
+    layout = gn.Layout(phase.trainable)
+    eq = gn.normal_equations(v, phase, lambda: [gb], light, cfg, res, irls_floor=None)
+    maps = {k: v.tensors[k] for k in layout.maps}
+
+    samples = sample_textures(v.textures(), gb, cfg.filtering)
+
+    def residual(*looked):  # the lookup is linear: forward-mode through the shading alone
+        tex = {**samples, **dict(zip(maps, looked))}
+        mat = Material(v.tensors["roughness_blend"], cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel)
+        out = shade(tex, gb, mat, Lighting(light, v.tensors["diffuse_scale_parallel"]))
+        wt = observation_weight(gb.normal, gb.w_o, gb.log2_footprint, res, cfg.coarse_to_fine)
+        return wt * (out.value - gb.target)
+
+    e0 = residual(*(samples[k] for k in maps)).detach()
+    omega = 1.0 / e0.abs().clamp_min(gn.IRLS_FLOOR * float(e0.abs().mean()))
+    gen = torch.Generator().manual_seed(5)
+    iu0, iu1 = layout.triu
+    H = torch.zeros(res * res, layout.P, layout.P, dtype=DT)
+    H[:, iu0, iu1] = eq.tex[:, :layout.n_sym]
+    H[:, iu1, iu0] = eq.tex[:, :layout.n_sym]
+    ratios = []
+    for smooth in (False, True):
+        for _ in range(3):
+            d = {k: torch.randn(t.shape, generator=gen, dtype=DT) for k, t in maps.items()}
+            if smooth:
+                d = {k: torch.nn.functional.interpolate(t[None, :, ::4, ::4], size=(res, res), mode="bilinear",
+                                                        align_corners=False)[0] for k, t in d.items()}
+            looked_d = sample_textures(TextureSet(**{**v.textures().maps(), **d}), gb, cfg.filtering)
+            _, de = torch.func.jvp(residual, tuple(samples[k] for k in maps), tuple(looked_d[k] for k in maps))
+            exact = float((omega * de.square()).sum()) / e0.numel()
+            dv = torch.cat([d[k].reshape(d[k].shape[0], -1).T for k in layout.maps], 1)  # (R*R, P)
+            bound = float(torch.einsum("kp,kpq,kq->", dv, H, dv))
+            assert bound >= exact * (1 - 1e-9), (smooth, bound, exact)
+            ratios.append((smooth, bound / exact))
+    assert max(r for s, r in ratios if s) < 3.0, ratios
+
+
+@pytest.mark.parametrize("step", ["diffuse", "specular"])
+def test_damped_step_lowers_the_loss(step):
+    """From a perturbed truth (targets rendered from the maps), one solved step with modest damping lowers
+    the level's loss, and a few accepted steps lower it by more than half."""
+    cfg, phase, v, gb, light, res = _problem(step, seed=7)
+    with torch.no_grad():
+        mat = Material(v.tensors["roughness_blend"], cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel)
+        gb.target.copy_(render(v.textures(), gb, mat, Lighting(light, v.tensors["diffuse_scale_parallel"])).value)
+    layout = gn.Layout(phase.trainable)
+    gen = torch.Generator().manual_seed(8)
+    for k in layout.maps:
+        v.tensors[k] = v.tensors[k] * (1 + 0.15 * torch.randn(v.tensors[k].shape, generator=gen, dtype=DT))
+    v.tensors["roughness_blend"] = torch.tensor(0.5, dtype=DT)
+    v.project()
+    cover = torch.ones(res, res, dtype=torch.bool)
+    chunks = lambda: [gb]  # noqa: E731
+    start = gn.level_loss(v, phase, chunks, light, cfg, res)
+    losses = [start]
+    lam = 1e-2
+    for _ in range(4):
+        eq = gn.normal_equations(v, phase, chunks, light, cfg, res, irls_floor=None)
+        snap = gn._snapshot(v, layout)
+        gn._apply(v, layout, *gn.solve_step(eq, layout, lam, cover))
+        new = gn.level_loss(v, phase, chunks, light, cfg, res)
+        if new >= losses[-1]:
+            gn._restore(v, snap)
+            lam *= 4
+            continue
+        losses.append(new)
+    assert losses[1] < start, losses
+    assert losses[-1] < 0.5 * start, losses
+
+
+@pytest.mark.slow
+def test_gn_run_resumes_exactly_from_a_mid_level_checkpoint(synthetic_tiny_capture, tmp_path):
+    """--solver gn on the tiny capture: every level's loss only falls (rejected steps are undone), and a
+    run killed mid-level after a checkpoint resumes to bit-identical maps and α."""
+    import numpy as np
+
+    from polarface.jobs.reconstruct import reconstruct
+    from polarface.optim.fit import FitInterrupted
+    from polarface.rundir import read_run_dir
+
+    cfg = make_config("smoke", resolution=64, levels=(16, 32, 64), solver="gn", gn_iterations=6,
+                      checkpoint_minutes=0.0)
+    full = tmp_path / "full"
+    m = reconstruct(synthetic_tiny_capture, full, cfg, progress=False)
+    for step in m.steps:
+        for lv in step.levels:
+            h = lv.loss_history
+            assert all(b <= a for a, b in zip(h, h[1:])), (step.name, lv.resolution, h)
+            assert h[-1] < h[0], (step.name, lv.resolution, h)
+    part = tmp_path / "part"
+    with pytest.raises(FitInterrupted):  # the diffuse step's second level, iteration 3
+        reconstruct(synthetic_tiny_capture, part, cfg, progress=False,
+                    stop_after_iterations=m.steps[0].levels[0].iterations + 3)
+    reconstruct(synthetic_tiny_capture, part, cfg, progress=False, resume=True)
+    a, b = read_run_dir(full), read_run_dir(part)
+    for k in a.textures:
+        np.testing.assert_array_equal(a.textures[k], b.textures[k], err_msg=k)
+    assert a.material == b.material
