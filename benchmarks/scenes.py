@@ -36,7 +36,12 @@ from polarface.jobs.synth.synth import write_synthetic_capture
 REPO = Path(__file__).resolve().parents[1]
 HEAD_DATA = REPO.parent / "shared" / "data" / "lee-perry-smith-head"
 HEAD_CREDIT = "Infinite, 3D Head Scan by Lee Perry-Smith, Infinite-Realities, CC BY 3.0"
-SCENES = ("synthetic-clean", "synthetic-noisy", "lee-perry-smith", "synthetic-jitter", "synthetic-clipped")
+SCENES = ("synthetic-clean", "synthetic-noisy", "lee-perry-smith", "synthetic-jitter", "synthetic-clipped",
+          "lee-perry-smith-exact")
+# lee-perry-smith-exact: the head scan with few, small frames (HEAD_PRESETS["few"]: 8 photos + 16 video
+# frames per polarization) rendered by eqs. (1)-(5) exactly — no noise, 16-bit PNGs: the data allow a
+# near-exact answer, so what the fit gets wrong there is the optimizer's (issue 10, finding 1)
+HEAD_SCENES = {"lee-perry-smith": ("small", True, 8), "lee-perry-smith-exact": ("few", False, 16)}  # preset, noise, bits
 # synthetic-clipped: synthetic-clean overexposed by OVEREXPOSE (every frame, its `exposure` raised to
 # match, so the model is right and only the clipping is new): the brightest skin and the highlights
 # clip at the top code value, as in a phone capture whose exposure was set too high (issue 10)
@@ -66,6 +71,7 @@ class HeadPreset:
 HEAD_PRESETS = {
     "small": HeadPreset("small", 12, 36, (640, 360), (320, 180), 3, 1),
     "large": HeadPreset("large", 24, 96, (1280, 720), (640, 360), 3, 2),
+    "few": HeadPreset("few", 8, 16, (640, 360), (320, 180), 3, 1),
 }
 
 
@@ -137,8 +143,10 @@ def scene_parameters(name: str, *, synth_preset: str = "tiny", head_preset: str 
         extra = {"overexpose": OVEREXPOSE} if name == "synthetic-clipped" else extra
         return {"scene": name, "synth_preset": asdict(synth.PRESETS[synth_preset]), "noise": noisy,
                 "bits": 8 if noisy else 16, "seed": seed + int(noisy), "code": code, **extra}
-    if name == "lee-perry-smith":
-        return {"scene": name, "head_preset": asdict(HEAD_PRESETS[head_preset]), "noise": True, "bits": 8,
+    if name in HEAD_SCENES:
+        preset, noise, bits = HEAD_SCENES[name]
+        preset = head_preset if name == "lee-perry-smith" else preset
+        return {"scene": name, "head_preset": asdict(HEAD_PRESETS[preset]), "noise": noise, "bits": bits,
                 "seed": seed, "data": str(HEAD_DATA), "code": code}
     raise ValueError(f"unknown scene {name!r}; choose one of {', '.join(SCENES)}")
 
@@ -148,8 +156,9 @@ def write_scene(name: str, out: str | Path, *, synth_preset: str = "tiny", head_
     """Write scene NAME's capture to OUT (+ OUT/ground_truth, OUT/scene.json); returns OUT."""
     params = scene_parameters(name, synth_preset=synth_preset, head_preset=head_preset, seed=seed)
     out = Path(out)
-    if name == "lee-perry-smith":
-        write_head_capture(out, head_preset, seed=params["seed"], noise=True, bits=8, progress=progress)
+    if name in HEAD_SCENES:
+        write_head_capture(out, params["head_preset"]["name"], seed=params["seed"], noise=params["noise"],
+                           bits=params["bits"], progress=progress)
     else:
         write_synthetic_capture(out, synth_preset, seed=params["seed"], noise=params["noise"], bits=params["bits"],
                                 progress=progress)

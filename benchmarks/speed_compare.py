@@ -1,14 +1,17 @@
-"""Side-by-side speed comparison on one capture: the reference and the fast batch-loss backend.
+"""Side-by-side speed comparison on one capture: the reference and the fast batch-loss backend of the
+Adam solver, and the Gauss-Newton solver (`--solver gn`).
 
 Two measurements, both on the same synthetic capture (with ground truth), in one run:
 
 1. **One iteration** (forward + backward + Adam step + projection) of the diffuse and the specular
    step at the final texture resolution, per backend: ms per iteration (wall and CPU time — on a
    shared machine CPU time is the steadier figure), records per iteration, records per CPU-second,
-   and the bytes a record costs (24 B compact + the decoded G-buffer kept per level).
-2. **Whole runs** of `polarface reconstruct` with each backend, each in its own process: wall and
-   CPU seconds, peak RSS (and CUDA peak), iterations, held-out PSNR (`polarface evaluate`) and the
-   texture errors against the ground truth (covered texels).
+   and the bytes a record costs (24 B compact + the decoded G-buffer kept per level); and one
+   Gauss-Newton iteration (a full pass: normal equations over every record of the level + the
+   per-texel solve).
+2. **Whole runs** of `polarface reconstruct` with each variant (`RUN_VARIANTS`), each in its own
+   process: wall and CPU seconds, peak RSS (and CUDA peak), iterations, held-out PSNR
+   (`polarface evaluate`) and the texture errors against the ground truth (covered texels).
 
     python -m benchmarks.speed --compare [--capture DIR | --synth tiny] [--preset smoke] [--device cpu]
 
@@ -33,6 +36,7 @@ from polarface.shading.light import light_rgb
 
 REPO = Path(__file__).resolve().parents[1]
 BACKENDS = ("reference", "fast")
+RUN_VARIANTS = {"reference": {}, "fast": {"backend": "fast"}, "gn": {"solver": "gn"}}  # whole runs
 
 
 def _cpu_seconds() -> float:
@@ -106,8 +110,40 @@ def iteration_rates(capture: str, preset: str, device: str, iterations: int, cac
                          "bytes_per_record_decoded": GBUFFER_BYTES_PER_RECORD,
                          "touched_texels": int(data.touched.sum()), "texels": res * res,
                          "first_losses": losses[b]})
+        rows.append(_gn_pass_rate(phase, data, mesh, frames, light, cfg0, res, fresh, iterations))
         del data, rec
     return rows
+
+
+def _gn_pass_rate(phase, data, mesh, frames, light, cfg0, res, fresh, iterations: int) -> dict:
+    """One Gauss-Newton iteration from the initial maps: the normal equations over every record of the
+    level and the per-texel solve (median of min(iterations, 3))."""
+    from dataclasses import replace
+
+    from polarface.geometry.gbuffer import GBUFFER_BYTES_PER_RECORD
+    from polarface.geometry.records import RECORD_DTYPE
+    from polarface.optim import gauss_newton as gn
+
+    cfg = replace(cfg0, solver="gn")
+    layout = gn.Layout(phase.trainable)
+    times, losses = [], []
+    for _ in range(min(iterations, 3)):
+        v = fresh(cfg)
+        t, c = time.perf_counter(), _cpu_seconds()
+        eq = gn.normal_equations(v, phase, lambda: gn._record_chunks(data, mesh, frames), light, cfg, res, None)
+        gn.solve_step(eq, layout, gn.LAMBDA0, data.touched)
+        times.append((time.perf_counter() - t, _cpu_seconds() - c))
+        losses.append(eq.loss)
+    wall = statistics.median(w for w, _ in times)
+    cpu = statistics.median(c for _, c in times)
+    n = len(data.records)
+    return {"phase": phase.name, "resolution": res, "backend": "gn", "backend_run": "gn (full pass)",
+            "iterations": len(times), "records_kept": n, "frames_kept": len(data.frame_ids),
+            "records_per_iteration": n, "ms_per_iteration_wall": 1e3 * wall, "ms_per_iteration_cpu": 1e3 * cpu,
+            "ms_per_iteration_cpu_min": 1e3 * min(c for _, c in times), "records_per_cpu_second": n / max(cpu, 1e-9),
+            "records_per_wall_second": n / max(wall, 1e-9), "bytes_per_record_compact": RECORD_DTYPE.itemsize,
+            "bytes_per_record_decoded": GBUFFER_BYTES_PER_RECORD, "touched_texels": int(data.touched.sum()),
+            "texels": res * res, "first_losses": losses}
 
 
 def whole_run(capture: str, preset: str, device: str, backend: str, max_iterations: int = 0) -> dict:
@@ -122,7 +158,7 @@ def whole_run(capture: str, preset: str, device: str, backend: str, max_iteratio
     from polarface.rundir import read_run_dir
 
     extra = {"max_iterations": max_iterations} if max_iterations else {}
-    cfg = make_config(preset, device=device, backend=backend, checkpoint_minutes=1e9, **extra)
+    cfg = make_config(preset, device=device, checkpoint_minutes=1e9, **RUN_VARIANTS[backend], **extra)
     with tempfile.TemporaryDirectory(prefix="pf-speed-cmp-") as tmp:
         run = Path(tmp) / "run"
         t, c = time.perf_counter(), _cpu_seconds()
@@ -164,7 +200,7 @@ def _subprocess(kind: str, payload: dict) -> dict:
 
 def compare(capture: Path, preset: str, device: str, iterations: int, out: Path, whole: bool = True,
             progress: bool = True, max_iterations: int = 0, concurrent: bool = False) -> dict:
-    """Iteration rates, then whole runs (one process per backend; `concurrent`: both at once, e.g. to
+    """Iteration rates, then whole runs (one process per variant; `concurrent`: all at once, e.g. to
     use two cores — CPU seconds stay per run; wall times then include the other run's contention)."""
     from benchmarks.quality import machine
 
@@ -182,8 +218,8 @@ def compare(capture: Path, preset: str, device: str, iterations: int, out: Path,
             return {"capture": str(capture), "preset": preset, "device": device, "backend": b,
                     "max_iterations": max_iterations}
 
-        procs = {b: _start("--run", payload(b)) for b in BACKENDS} if concurrent else {}
-        for backend in BACKENDS:
+        procs = {b: _start("--run", payload(b)) for b in RUN_VARIANTS} if concurrent else {}
+        for backend in RUN_VARIANTS:
             proc = procs.get(backend) or _start("--run", payload(backend))
             res["runs"].append(_result(proc, f"whole run {backend}"))
             if progress:
@@ -195,10 +231,11 @@ def compare(capture: Path, preset: str, device: str, iterations: int, out: Path,
 
 def format_markdown(res: dict) -> str:
     mc = res["machine"]
-    lines = [f"## Reference vs fast backend on `{Path(res['capture']).name}` (preset `{res['preset']}`)", "",
+    lines = [f"## Reference vs fast backend vs Gauss-Newton on `{Path(res['capture']).name}` (preset `{res['preset']}`)", "",
              f"Measured {res['date']} on {mc['machine']} ({mc['cpus']} CPUs), device {mc['device']}"
              f"{' (' + mc['gpu'] + ')' if mc.get('gpu') else ''}, torch {mc['torch']}.", "",
-             "One iteration (forward + backward + Adam + projection) at the final level from the initial maps: "
+             "One iteration (Adam: forward + backward + Adam + projection on a batch; gn: a full pass of normal "
+             "equations + the per-texel solve) at the final level from the initial maps: "
              f"median of {res['iterations']} single iterations, the two backends interleaved, after a warm-up:", "",
              "| step | level | backend | records/it | ms/it wall | ms/it CPU | Mrec per CPU-s | B/record (24 + decoded) "
              "| texels touched |", "|---|---|---|---|---|---|---|---|---|"]
@@ -213,7 +250,7 @@ def format_markdown(res: dict) -> str:
         lim = f", at most {res['max_iterations']} iterations a level" if res.get("max_iterations") else ""
         conc = ", both at once (wall times include each other's load)" if res.get("concurrent") else ""
         lines += ["", f"Whole runs (each in its own process{lim}{conc}):", "",
-                  "| backend | wall s | CPU s | ray cast s | peak RSS MB | iterations per level | held-out PSNR cross / "
+                  "| variant | wall s | CPU s | ray cast s | peak RSS MB | iterations per level | held-out PSNR cross / "
                   "parallel dB | albedo PSNR dB | normal mean ° | gain rel. error | gain corr. | α |",
                   "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in res["runs"]:

@@ -165,7 +165,7 @@ def make_figures(fig_dir: Path, scene: str, entry: dict, capture: Path) -> list[
     carry its credit line)."""
     plt = _pyplot()
     fig_dir.mkdir(parents=True, exist_ok=True)
-    credit = f"Data: {HEAD_CREDIT}" if scene == "lee-perry-smith" else None
+    credit = f"Data: {HEAD_CREDIT}" if scene.startswith("lee-perry-smith") else None
     meth = entry["methods"]
     names = list(meth)
     figs = {"heldout": heldout_figure(meth, names, scene), "textures": textures_figure(meth, names, scene),

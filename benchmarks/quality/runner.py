@@ -161,7 +161,7 @@ def run_suite(suite_name: str, out: Path = DEFAULT_OUT, *, device: str = "cpu", 
     if config_overrides:
         results["config_overrides"] = {k: list(v) if isinstance(v, tuple) else v for k, v in config_overrides.items()}
     for scene in scenes:
-        if scene == "lee-perry-smith" and not head_available():
+        if scene.startswith("lee-perry-smith") and not head_available():
             results["skipped"].append(f"{scene}: the head scan is not present (../shared/data/lee-perry-smith-head/)")
             _log(results["skipped"][-1], progress)
             continue

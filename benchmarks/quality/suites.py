@@ -27,7 +27,7 @@ class Suite:
         if self.name in ("quick", "calibration", "clipping"):
             return make_config("smoke", max_iterations=QUICK_ITERATIONS, min_iterations=QUICK_ITERATIONS,
                                window=50, device=device)
-        if scene == "lee-perry-smith":
+        if scene.startswith("lee-perry-smith"):
             return make_config("fast", device=device)
         return make_config("smoke", device=device)
 
@@ -41,12 +41,15 @@ DERIVED_DESCRIPTIONS = {"joint_parallel_only": "one joint step on the parallel-p
 # Calibration variants (issue 14): the full method with a reconstruct option, or on a capture whose
 # attenuation map was recovered by `polarface calibrate flash` (benchmarks.scenes.calibrated_attenuation_capture).
 OPTIONS = {"fit_exposure_wb": {"fit_exposure": "gain_wb"}, "calibrated_attenuation": {},
-           "keep_clipped": {"drop_clipped": False}, "no_fill": {"fill_unseen": False}}
+           "keep_clipped": {"drop_clipped": False}, "no_fill": {"fill_unseen": False},
+           "gn": {"solver": "gn"}, "gn_no_prior": {"solver": "gn", "evidence_prior": 0.0}}
 OPTION_DESCRIPTIONS = {"fit_exposure_wb": "reconstruct --fit-exposure gain_wb (per-frame exposure and white balance)",
                        "calibrated_attenuation": "the full method with M recovered by `calibrate flash` from "
                                                  "synthetic flat-target photos instead of the true M",
                       "keep_clipped": "clipped pixels used as if they were true (reconstruct's default drops them)",
-                      "no_fill": "texels no pixel saw keep their initial values (the default fills them by pull-push)"}
+                      "no_fill": "texels no pixel saw keep their initial values (the default fills them by pull-push)",
+                      "gn": "reconstruct --solver gn: damped Gauss-Newton, full passes, with the evidence prior",
+                      "gn_no_prior": "--solver gn without the evidence prior (evidence_prior 0: the paper's loss alone)"}
 VARIANTS = tuple(ABLATIONS) + tuple(DERIVED) + tuple(OPTIONS)  # full, no_attenuation, ..., joint_parallel_only, ...
 SUITES = {
     "quick": Suite("quick", ("synthetic-clean",),
@@ -67,6 +70,13 @@ SUITES = {
                       "brightest skin and the highlights clip (issue 10): clipped pixels dropped (default) vs used, "
                       "thin-evidence texels filled by pull-push (default) vs left at their initial values",
                       only={"keep_clipped": ("synthetic-clipped",)}),
+    "convergence": Suite("convergence", ("synthetic-clean", "lee-perry-smith-exact"),
+                         ("full", "gn", "gn_no_prior") + BASELINES, "tiny", "small",
+                         "issue 10's first finding: captures rendered by the paper's model exactly (no noise, 16-bit), "
+                         "the tiny synthetic one and the head scan with few frames (8 photos + 16 video frames per "
+                         "polarization); the paper's Adam schedule (smoke / fast preset, its convergence rule) vs "
+                         "--solver gn, with and without the evidence prior; the baselines (flat normals)",
+                         only={"gn_no_prior": ("synthetic-clean",)}),
     "calibration": Suite("calibration", ("synthetic-clean", "synthetic-jitter"),
                          ("full", "no_attenuation", "calibrated_attenuation", "fit_exposure_wb"), "tiny", "small",
                          "tiny synthetic capture (quick-suite schedule): M recovered by `calibrate flash` vs the true "

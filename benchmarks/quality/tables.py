@@ -24,7 +24,7 @@ def format_markdown(results: dict) -> str:
     for scene, entry in results["scenes"].items():
         meth = entry["methods"]
         lines += [f"### Scene `{scene}`", ""]
-        if scene == "lee-perry-smith":
+        if scene.startswith("lee-perry-smith"):
             lines += [f"Data: {HEAD_CREDIT}.", ""]
         lines += ["Held-out frames (masked, sRGB display values; means over frames):", "",
                   "| method | PSNR co-located | PSNR novel light | PSNR all | SSIM all | FLIP all | LPIPS all | fit s |",
