@@ -138,7 +138,7 @@ def whole_run(capture: str, preset: str, device: str, backend: str, max_iteratio
         maps = {k: np.asarray(v) for k, v in r.textures.items()}
     its = [lv.iterations for ph in m.steps for lv in ph.levels]
     return {"backend": backend, "preset": preset, "wall_seconds": wall, "cpu_seconds": cpu, "peak_rss_mb": peak,
-            "cuda_peak_mb": m.cuda_peak_mb, "iterations": its, "held_out": report.means, "textures": tex,
+            "cuda_peak_mb": m.cuda_peak_mb, "iterations": its, "held_out": report.means.to_json(), "textures": tex,
             "ray_cast_seconds": sum(ph.ray_cast_seconds for ph in m.steps),
             "albedo_mean": float(maps["diffuse_albedo"].mean())}
 

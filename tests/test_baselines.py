@@ -73,6 +73,6 @@ def test_stitched_keeps_the_shading(baseline_runs, synthetic_tiny_capture):
 
 def test_baselines_are_scored_like_runs(baseline_runs, synthetic_tiny_capture, tmp_path):
     rep = evaluate_run(baseline_runs["delit_as"], synthetic_tiny_capture, out_dir=tmp_path, progress=False)
-    assert rep.means["cross"]["psnr"] > 30.0
+    assert rep.means.cross.psnr > 30.0
     # no specular model: the parallel-polarized frames are reproduced worse than the cross-polarized ones
-    assert rep.means["parallel"]["psnr"] < rep.means["cross"]["psnr"]
+    assert rep.means.parallel.psnr < rep.means.cross.psnr

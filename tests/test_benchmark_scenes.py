@@ -67,6 +67,6 @@ def test_head_capture(tmp_path):
     assert read_image(cap / "ground_truth" / "textures" / "diffuse_albedo.exr").pixels.shape == (1024, 1024, 3)
     rep = evaluate_run(cap / "ground_truth", cap, out_dir=tmp_path / "eval", progress=False)
     for group in ("cross", "parallel", "co-located", "novel"):
-        assert rep.means[group]["psnr"] > 30.0, (group, rep.means[group])  # noise + 8 bits, not a model error
+        assert rep.means.get(group).psnr > 30.0, (group, rep.means.get(group))  # noise + 8 bits, not a model error
     m = json.loads((cap / "capture.json").read_text())
     assert m["light"]["attenuation_map"] == "flash_attenuation.exr"

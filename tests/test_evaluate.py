@@ -12,8 +12,9 @@ import pytest
 
 from polarface.cli import main
 from polarface.errors import InputError
+from polarface.io.eval_scores import EvalReport, FrameScore
 from polarface.io.images import read_image
-from polarface.jobs.evaluate import EvalReport, evaluate_run, format_report, heat_map
+from polarface.jobs.evaluate import evaluate_run, format_report, heat_map
 from polarface.rundir import read_textures, write_textures
 
 
@@ -34,7 +35,7 @@ def gt_eval(synthetic_tiny_capture, tmp_path_factory):
     out, js = tmp / "out", tmp / "report.json"
     rc = main(["evaluate", str(cap / "ground_truth"), str(cap), "--json", str(js), "--out", str(out),
                "--requests", str(req), "--quiet"])
-    return {"rc": rc, "out": out, "json": json.loads(js.read_text()), "manifest": manifest}
+    return {"rc": rc, "out": out, "json": json.loads(js.read_text()), "path": js, "manifest": manifest}
 
 
 def test_cli_returns_zero(gt_eval):
@@ -73,6 +74,45 @@ def test_report_means_and_lpips_null_with_reason(gt_eval):
         assert rep["means"]["all"]["lpips"] is None
         assert all(f["lpips"] is None for f in rep["frames"])
         assert isinstance(rep["lpips_reason"], str) and rep["lpips_reason"]
+
+
+def test_report_reads_as_types_and_writes_back_the_same_bytes(gt_eval):
+    path = gt_eval["path"]
+    text = path.read_text()
+    rep = EvalReport.read(path)
+    assert rep.to_json() == json.loads(text)
+    assert json.dumps(rep.to_json(), indent=2, allow_nan=False) + "\n" == text
+    assert rep.means.all.frames == len(rep.frames) == rep.means.cross.frames + rep.means.parallel.frames
+    assert rep.means.co_located.frames + rep.means.novel.frames == len(rep.frames)
+    assert [g for g, _ in rep.means.groups()] == list(gt_eval["json"]["means"])
+
+
+@pytest.mark.parametrize("change, key, expected", [
+    (lambda d: d["means"]["all"].pop("psnr"), "means.all.psnr", 'a number or "inf"'),
+    (lambda d: d["frames"][1].update(ssim="0.99"), "frames[1].ssim", 'a number or "inf"'),
+    (lambda d: d["frames"][0].update(pixels=None), "frames[0].pixels", "an integer"),
+    (lambda d: d["means"].update(everything={}), "means.everything", "one of all, cross, parallel, co-located, novel"),
+    (lambda d: d.update(format="polarface-eval/0"), "format", "'polarface-eval/1'"),
+    (lambda d: d.update(notes="one note"), "notes", "a list"),
+])
+def test_a_malformed_report_is_one_input_error_naming_the_key(gt_eval, tmp_path, change, key, expected):
+    d = json.loads(gt_eval["path"].read_text())
+    change(d)
+    path = tmp_path / "report.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(InputError) as e:
+        EvalReport.read(path)
+    assert e.value.file == str(path) and e.value.key == key and e.value.expected == expected, str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def test_a_non_finite_score_is_inf_in_the_report_and_null_in_benchmark_scores():
+    f = FrameScore(name="a.exr", polarization="cross", kind="photo", light="novel", psnr=float("inf"), ssim=1.0,
+                   flip=0.0, lpips=None, pixels=7)
+    assert f.to_json()["psnr"] == "inf" and f.to_json(nonfinite_null=True)["psnr"] is None
+    assert FrameScore.from_json(f.to_json(), "r.json", "frames[0]") == f
+    back = FrameScore.from_json(f.to_json(nonfinite_null=True), "s.json", "frames[0]", nonfinite_null=True)
+    assert np.isnan(back.psnr) and back.lpips is None and back.to_json(nonfinite_null=True) == f.to_json(nonfinite_null=True)
 
 
 def test_compare_pngs_and_request_renders(gt_eval):

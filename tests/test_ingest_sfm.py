@@ -102,7 +102,7 @@ def test_sfm_cameras_import_and_fit(tmp_path):
     rep_true, tex_true = _scores(tmp_path / "run_true", cap / "photos.json", cap / "ground_truth")
     rep_sfm, tex_sfm = _scores(tmp_path / "run_sfm", out, cap / "ground_truth")
     for group in ("cross", "parallel"):
-        a, b = rep_true.means[group]["psnr"], rep_sfm.means[group]["psnr"]
+        a, b = rep_true.means.get(group).psnr, rep_sfm.means.get(group).psnr
         print(f"{group}: held-out PSNR {a:.2f} dB with the true cameras, {b:.2f} dB with COLMAP's")
         assert b >= a - PSNR_MARGIN_DB, group
     print(f"albedo PSNR {tex_true.albedo_psnr:.2f} dB (true cameras), {tex_sfm.albedo_psnr:.2f} dB (COLMAP's)")

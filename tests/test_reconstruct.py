@@ -66,9 +66,9 @@ def test_held_out_frames(smoke_run, synthetic_tiny_capture):
     near the silhouette: ~39-42 dB measured; the novel-light views ~49-51 dB)."""
     report = evaluate_run(smoke_run, synthetic_tiny_capture, progress=False)
     for group in ("cross", "parallel"):
-        assert report.means[group]["frames"] > 0
-        assert report.means[group]["psnr"] >= 40.0, (group, report.means[group])
-    assert report.means["novel"]["frames"] > 0 and report.means["co-located"]["frames"] > 0
+        assert report.means.get(group).frames > 0
+        assert report.means.get(group).psnr >= 40.0, (group, report.means.get(group))
+    assert report.means.novel.frames > 0 and report.means.co_located.frames > 0
     for f in report.frames:
         assert f.psnr >= 37.0 and f.ssim > 0.99 and f.flip < 0.05, f
 

@@ -15,47 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from polarface.errors import InputError
 from polarface.io.json_file import read_json_object
-
-_INT, _FLOAT, _BOOL, _STR, _LIST, _DICT = "an integer", "a number", "true or false", "a string", "a list", "an object"
-
-
-class _Reader:
-    """Takes typed values out of one JSON object; errors name the file and the key's path."""
-
-    def __init__(self, d: Any, path: str | Path, where: str) -> None:
-        self.path, self.where = path, where
-        if not isinstance(d, dict):
-            raise InputError(path, "is not a JSON object", key=where or None, expected="an object")
-        self.d = d
-
-    def _key(self, k: str) -> str:
-        return f"{self.where}.{k}" if self.where else k
-
-    def get(self, k: str, kind: str, *, optional: bool = False):
-        if k not in self.d or (optional and self.d[k] is None):
-            if optional:
-                return None
-            raise InputError(self.path, "missing", key=self._key(k), expected=kind)
-        v = self.d[k]
-        ok = {_INT: isinstance(v, int) and not isinstance(v, bool),
-              _FLOAT: isinstance(v, int | float) and not isinstance(v, bool),
-              _BOOL: isinstance(v, bool), _STR: isinstance(v, str),
-              _LIST: isinstance(v, list), _DICT: isinstance(v, dict)}[kind]
-        if not ok:
-            raise InputError(self.path, f"is {type(v).__name__} {v!r:.40}", key=self._key(k), expected=kind)
-        return v
-
-    def numbers(self, k: str, *, optional: bool = False) -> list | None:
-        v = self.get(k, _LIST, optional=optional)
-        if v is not None and not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v):
-            raise InputError(self.path, "holds something other than numbers", key=self._key(k),
-                             expected="a list of numbers")
-        return v
-
-    def sub(self, k: str) -> _Reader:
-        return _Reader(self.d[k], self.path, self._key(k))
+from polarface.io.json_reader import BOOL, DICT, FLOAT, INT, LIST, STR, JsonReader
 
 
 def _drop_none(d: dict) -> dict:
@@ -86,12 +47,12 @@ class LevelMetrics:
         return _drop_none(d)
 
     @classmethod
-    def _read(cls, r: _Reader) -> LevelMetrics:
-        return cls(resolution=r.get("resolution", _INT), iterations=r.get("iterations", _INT),
-                   seconds=r.get("seconds", _FLOAT), final_loss=r.get("final_loss", _FLOAT),
-                   first_loss=r.get("first_loss", _FLOAT), converged=r.get("converged", _BOOL),
-                   records=r.get("records", _INT), frames=r.get("frames", _INT),
-                   touched_texels=r.get("touched_texels", _INT), peak_rss_mb=r.get("peak_rss_mb", _FLOAT),
+    def _read(cls, r: JsonReader) -> LevelMetrics:
+        return cls(resolution=r.get("resolution", INT), iterations=r.get("iterations", INT),
+                   seconds=r.get("seconds", FLOAT), final_loss=r.get("final_loss", FLOAT),
+                   first_loss=r.get("first_loss", FLOAT), converged=r.get("converged", BOOL),
+                   records=r.get("records", INT), frames=r.get("frames", INT),
+                   touched_texels=r.get("touched_texels", INT), peak_rss_mb=r.get("peak_rss_mb", FLOAT),
                    loss_history=r.numbers("loss_history", optional=True))
 
 
@@ -109,10 +70,10 @@ class ViewsMetrics:
                            "share_1_2_views": self.share_1_2_views})
 
     @classmethod
-    def _read(cls, r: _Reader) -> ViewsMetrics:
-        return cls(texels_seen=r.get("texels_seen", _INT, optional=True),
-                   median_views=r.get("median_views", _FLOAT, optional=True),
-                   share_1_2_views=r.get("share_1_2_views", _FLOAT, optional=True))
+    def _read(cls, r: JsonReader) -> ViewsMetrics:
+        return cls(texels_seen=r.get("texels_seen", INT, optional=True),
+                   median_views=r.get("median_views", FLOAT, optional=True),
+                   share_1_2_views=r.get("share_1_2_views", FLOAT, optional=True))
 
 
 @dataclass
@@ -143,14 +104,13 @@ class StepMetrics:
 
     @classmethod
     def from_json(cls, d: Any, path: str | Path = "<metrics>", where: str = "") -> StepMetrics:
-        r = _Reader(d, path, where)
-        levels = r.get("levels", _LIST)
-        return cls(name=r.get("name", _STR), frames=r.get("frames", _INT), records=r.get("records", _INT),
-                   record_bytes=r.get("record_bytes", _INT), ray_cast_seconds=r.get("ray_cast_seconds", _FLOAT),
-                   levels=[LevelMetrics._read(_Reader(lv, path, f"{r._key('levels')}[{i}]")) for i, lv in enumerate(levels)],
-                   clipped_pixels=r.get("clipped_pixels", _INT, optional=True),
-                   views=ViewsMetrics._read(r.sub("views")) if r.get("views", _DICT, optional=True) is not None else None,
-                   seconds=r.get("seconds", _FLOAT, optional=True))
+        r = JsonReader(d, path, where)
+        return cls(name=r.get("name", STR), frames=r.get("frames", INT), records=r.get("records", INT),
+                   record_bytes=r.get("record_bytes", INT), ray_cast_seconds=r.get("ray_cast_seconds", FLOAT),
+                   levels=[LevelMetrics._read(lv) for lv in r.items("levels")],
+                   clipped_pixels=r.get("clipped_pixels", INT, optional=True),
+                   views=ViewsMetrics._read(r.sub("views")) if r.get("views", DICT, optional=True) is not None else None,
+                   seconds=r.get("seconds", FLOAT, optional=True))
 
 
 @dataclass
@@ -167,10 +127,10 @@ class EvidenceMetrics:
                            "median_evidence": self.median_evidence, "filled_texels": self.filled_texels})
 
     @classmethod
-    def _read(cls, r: _Reader) -> EvidenceMetrics:
-        return cls(chart_texels=r.get("chart_texels", _INT), filled_texels=r.get("filled_texels", _INT),
-                   seen_share=r.get("seen_share", _FLOAT, optional=True),
-                   median_evidence=r.get("median_evidence", _FLOAT, optional=True))
+    def _read(cls, r: JsonReader) -> EvidenceMetrics:
+        return cls(chart_texels=r.get("chart_texels", INT), filled_texels=r.get("filled_texels", INT),
+                   seen_share=r.get("seen_share", FLOAT, optional=True),
+                   median_evidence=r.get("median_evidence", FLOAT, optional=True))
 
 
 @dataclass
@@ -209,22 +169,18 @@ class RunMetrics:
     @classmethod
     def from_json(cls, d: Any, path: str | Path = "<metrics>") -> RunMetrics:
         """From the JSON object of a metrics.json; `path` names it in errors."""
-        r = _Reader(d, path, "")
-        if "cuda_peak_mb" not in r.d:
-            raise InputError(path, "missing", key="cuda_peak_mb", expected="a number or null")
-        warnings = r.get("warnings", _LIST, optional=True)
-        if warnings is not None and not all(isinstance(w, str) for w in warnings):
-            raise InputError(path, "holds something other than strings", key="warnings", expected="a list of strings")
+        r = JsonReader(d, path, "")
+        warnings = r.strings("warnings", optional=True)
         return cls(
-            steps=[StepMetrics.from_json(s, path, f"phases[{i}]") for i, s in enumerate(r.get("phases", _LIST))],
-            seconds_this_session=r.get("seconds_this_session", _FLOAT), peak_rss_mb=r.get("peak_rss_mb", _FLOAT),
-            cuda_peak_mb=r.get("cuda_peak_mb", _FLOAT, optional=True), device=r.get("device", _STR),
-            texture_resolution=r.get("texture_resolution", _INT), total_iterations=r.get("total_iterations", _INT),
-            roughness_blend=r.get("roughness_blend", _FLOAT),
+            steps=[StepMetrics.from_json(s, path, f"phases[{i}]") for i, s in enumerate(r.get("phases", LIST))],
+            seconds_this_session=r.get("seconds_this_session", FLOAT), peak_rss_mb=r.get("peak_rss_mb", FLOAT),
+            cuda_peak_mb=r.get("cuda_peak_mb", FLOAT, nullable=True), device=r.get("device", STR),
+            texture_resolution=r.get("texture_resolution", INT), total_iterations=r.get("total_iterations", INT),
+            roughness_blend=r.get("roughness_blend", FLOAT),
             diffuse_scale_parallel=r.numbers("diffuse_scale_parallel"),
-            evidence=EvidenceMetrics._read(r.sub("evidence")) if r.get("evidence", _DICT, optional=True) is not None else None,
-            warnings=warnings, frame_gain=r.get("frame_gain", _LIST, optional=True),
-            records=r.get("records", _DICT, optional=True) or {})
+            evidence=EvidenceMetrics._read(r.sub("evidence")) if r.get("evidence", DICT, optional=True) is not None else None,
+            warnings=warnings, frame_gain=r.get("frame_gain", LIST, optional=True),
+            records=r.get("records", DICT, optional=True) or {})
 
     @classmethod
     def read(cls, path: str | Path) -> RunMetrics:

@@ -35,6 +35,7 @@ from polarface.errors import InputError
 from polarface.failures import Failure
 from polarface.io import run_state
 from polarface.io.atomic import write_json_atomic
+from polarface.io.eval_scores import EvalReport
 from polarface.io.run_lock import LOCK_NAME, RunDirBusy, claim_run_dir, pid_alive
 from polarface.io.run_metrics import RunMetrics
 
@@ -289,7 +290,7 @@ def _run(spec: RunSpec, run_dir: Path, status: _Status) -> dict:
 
         status.set("writing the report")
         write_report(run_dir, spec.capture)
-    means = json.loads(report_json.read_text(encoding="utf-8")).get("means", {})
+    means = EvalReport.read(report_json).means.to_json()
     out.update(metrics={
         "device": device, "texture_resolution": metrics.texture_resolution,
         "total_iterations": metrics.total_iterations,

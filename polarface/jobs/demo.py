@@ -44,7 +44,7 @@ def run_demo(out: str | Path = "polarface-demo", *, preset: str = "smoke", synth
                                    "truth": g.material.diffuse_scale_parallel},
         "seconds": {"synth": t_synth, "reconstruct": t_fit, "total": time.perf_counter() - t0},
     }
-    (out / "demo.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    (out / "demo.json").write_text(json.dumps({**summary, "held_out": report.means.to_json()}, indent=2, default=str) + "\n")
     write_report(run, capture, extra_sections=[("Textures against the synthetic ground truth",
                                                  truth_section(summary))])
     return summary
@@ -74,8 +74,8 @@ def format_summary(s: dict) -> str:
     lines = ["held-out frames (masked; sRGB display values)", "  group       frames   PSNR dB   SSIM     FLIP"]
     for k in ("cross", "parallel", "co-located", "novel", "all"):
         m = s["held_out"].get(k)
-        if m and m.get("frames"):
-            lines.append(f"  {k:10s}  {m['frames']:6d}   {f(m['psnr'])}     {f(m['ssim'], '.4f')}   {f(m['flip'], '.4f')}")
+        if m is not None and m.frames:
+            lines.append(f"  {k:10s}  {m.frames:6d}   {f(m.psnr)}     {f(m.ssim, '.4f')}   {f(m.flip, '.4f')}")
     t = s["textures"]
     lines += ["textures against the synthetic ground truth (covered texels)",
               f"  albedo PSNR            {t['albedo_psnr']:.2f} dB (mean relative error {100 * t['albedo_mean_rel_error']:.1f} %)",

@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,12 +26,12 @@ from polarface.capture.manifest import Frame, Manifest, load_manifest
 from polarface.errors import InputError
 from polarface.eval import metrics
 from polarface.io.atomic import write_text_atomic
+from polarface.io.eval_scores import EvalMeans, EvalReport, FrameScore, GroupMeans
 from polarface.io.images import write_exr, write_png
 from polarface.progress import progress as progress_bar
 from polarface.render.frames import render_frame, scene_from_run
 from polarface.rundir import read_run_dir
 
-REPORT_FORMAT = "polarface-eval/1"
 METRICS = ("psnr", "ssim", "flip", "lpips")
 CONVENTION = ("display images: sRGB(clip(linear, 0, 1)); pixels = seen by the mesh in the render ∩ frame mask; "
               "PSNR peak 1; SSIM Gaussian 11x11 σ=1.5, K1=0.01, K2=0.03, mask eroded by 5 px; "
@@ -47,67 +46,22 @@ _RAMP = np.array([
     [0.987, 0.991, 0.750]], np.float32)
 
 
-@dataclass
-class FrameScore:
-    name: str  # file_path as written in the manifest
-    polarization: str  # "cross" | "parallel"
-    kind: str  # "photo" | "video"
-    light: str  # "co-located" | "novel"
-    psnr: float
-    ssim: float
-    flip: float
-    lpips: float | None
-    pixels: int = 0  # pixels compared
-
-
-@dataclass
-class EvalReport:
-    frames: list[FrameScore]
-    means: dict[str, dict[str, float | None]]  # "all", "cross", "parallel", "co-located", "novel"
-    lpips_reason: str | None
-    run_dir: str = ""
-    capture: str = ""
-    renders: list[str] = field(default_factory=list)  # files written for render requests
-    notes: list[str] = field(default_factory=list)
-
-    def to_json(self) -> dict:
-        """A JSON-ready dict; an infinite PSNR (identical images) is written as the string "inf"."""
-        return _finite({
-            "format": REPORT_FORMAT, "run_dir": self.run_dir, "capture": self.capture, "convention": CONVENTION,
-            "means": self.means, "lpips_reason": self.lpips_reason,
-            "frames": [asdict(f) for f in self.frames], "renders": self.renders, "notes": self.notes,
-        })
-
-
-def _finite(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return "inf" if x > 0 else ("-inf" if x < 0 else "nan")
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    return x
-
-
 def _mean(values: list[float | None]) -> float | None:
     if not values or any(v is None for v in values):
         return None
     return float(np.mean(values))
 
 
-def summarize(frames: list[FrameScore]) -> dict[str, dict[str, float | None]]:
+def summarize(frames: list[FrameScore]) -> EvalMeans:
     """Means over frames: all of them, per polarization and per light kind (groups without frames are left out).
     A mean is null when one of its frames has no value (LPIPS without weights)."""
     groups = {"all": frames}
     for pol in ("cross", "parallel"):
         groups[pol] = [f for f in frames if f.polarization == pol]
-    for light in ("co-located", "novel"):
-        groups[light] = [f for f in frames if f.light == light]
-    out = {}
-    for name, fs in groups.items():
-        if fs:
-            out[name] = {"frames": len(fs), **{k: _mean([getattr(f, k) for f in fs]) for k in METRICS}}
-    return out
+    for light in ("co_located", "novel"):
+        groups[light] = [f for f in frames if f.light == light.replace("_", "-")]
+    return EvalMeans(**{name: GroupMeans(frames=len(fs), **{k: _mean([getattr(f, k) for f in fs]) for k in METRICS})
+                        for name, fs in groups.items() if fs})
 
 
 def heat_map(error: np.ndarray, mask: np.ndarray | None = None, scale: float = ERROR_SCALE) -> np.ndarray:
@@ -228,7 +182,7 @@ def evaluate_run(run_dir, capture, *, out_dir=None, json_path=None, device="cpu"
             write_png(rdir / f"{frame.stem}_mask.png", r.mask.astype(np.float32), bits=8)
             renders.append(str(rdir / f"{frame.stem}.exr"))
 
-    report = EvalReport(frames=scores, means=summarize(scores), lpips_reason=lpips_reason,
+    report = EvalReport(frames=scores, means=summarize(scores), lpips_reason=lpips_reason, convention=CONVENTION,
                         run_dir=str(Path(run.path).resolve()), capture=str(manifest.path), renders=renders,
                         notes=notes)
     jp = Path(json_path) if json_path is not None else out / "report.json"
@@ -265,9 +219,9 @@ def format_report(report: EvalReport) -> str:
         rows.append((Path(f.name).stem, f.polarization, f.light, _fmt(f.psnr, 2), _fmt(f.ssim, 4), _fmt(f.flip, 4),
                      _fmt(f.lpips, 4)))
     rows.append(None)
-    for group, m in report.means.items():
-        rows.append((f"mean {group} ({m['frames']})", "", "", _fmt(m["psnr"], 2), _fmt(m["ssim"], 4),
-                     _fmt(m["flip"], 4), _fmt(m["lpips"], 4)))
+    for group, m in report.means.groups():
+        rows.append((f"mean {group} ({m.frames})", "", "", _fmt(m.psnr, 2), _fmt(m.ssim, 4),
+                     _fmt(m.flip, 4), _fmt(m.lpips, 4)))
     widths = [max(len(r[i]) for r in rows if r) for i in range(7)]
     lines = []
     for r in rows:

@@ -17,6 +17,7 @@ from polarface.capture.frame_images import load_frame_image
 from polarface.errors import InputError
 from polarface.geometry.capture_geometry import load_capture
 from polarface.io.colour import linear_to_srgb
+from polarface.io.eval_scores import EvalReport
 from polarface.io.images import read_image
 from polarface.io.run_metrics import RunMetrics
 from polarface.report import figures
@@ -89,25 +90,22 @@ def _capture_section(capture_path: Path) -> str:
     return "\n".join(out)
 
 
-def _eval_section(run_dir: Path, report: dict | None) -> str:
+def _eval_section(run_dir: Path, report: EvalReport | None) -> str:
     if report is None:
         return ('<p class="note">No held-out evaluation in this run directory yet: run '
                 "<code>polarface evaluate RUN_DIR CAPTURE</code> or <code>polarface report RUN_DIR --capture CAPTURE</code>.</p>")
-    means = report.get("means", {})
-    rows = [[k, v.get("frames"), v.get("psnr"), v.get("ssim"), v.get("flip"), v.get("lpips")]
-            for k, v in means.items() if v and v.get("frames")]
+    rows = [[k, v.frames, v.psnr, v.ssim, v.flip, v.lpips] for k, v in report.means.groups() if v.frames]
     out = [_table(["frames", "count", "PSNR dB", "SSIM", "FLIP", "LPIPS"], rows),
-           f'<p class="note">{html.escape(report.get("convention", ""))}'
-           + (f"; LPIPS: {html.escape(report['lpips_reason'])}" if report.get("lpips_reason") else "") + "</p>"]
-    frows = [[f["name"], f["polarization"], f["kind"], f["light"], f["psnr"], f["ssim"], f["flip"]]
-             for f in report.get("frames", [])]
+           f'<p class="note">{html.escape(report.convention)}'
+           + (f"; LPIPS: {html.escape(report.lpips_reason)}" if report.lpips_reason else "") + "</p>"]
+    frows = [[f.name, f.polarization, f.kind, f.light, f.psnr, f.ssim, f.flip] for f in report.frames]
     out.append(_table(["frame", "polarization", "kind", "light", "PSNR dB", "SSIM", "FLIP"], frows))
     figs = []
-    for f in report.get("frames", []):
-        p = run_dir / "eval" / f"{Path(f['name']).stem}_compare.png"
+    for f in report.frames:
+        p = run_dir / "eval" / f"{Path(f.name).stem}_compare.png"
         if p.is_file():
             figs.append(_img(figures.image_png(read_image(p).pixels, 1100),
-                             f"{f['name']}: capture | render | error (mean |Δ| over channels, 0 to 0.1 display units)"))
+                             f"{f.name}: capture | render | error (mean |Δ| over channels, 0 to 0.1 display units)"))
     out.append("".join(figs))
     return "\n".join(out)
 
@@ -147,10 +145,10 @@ def write_report(run_dir, capture=None, *, extra_sections: list[tuple[str, str]]
     run = read_run_dir(run_dir)
     metrics = RunMetrics.read(run_dir / "metrics.json") if (run_dir / "metrics.json").is_file() else None
     config = _read_json(run_dir / "config.json") or {}
-    report = _read_json(run_dir / "eval" / "report.json")
+    report = EvalReport.read(run_dir / "eval" / "report.json") if (run_dir / "eval" / "report.json").is_file() else None
     capture = Path(capture) if capture is not None else None
-    if capture is None and report and report.get("capture") and Path(report["capture"]).exists():
-        capture = Path(report["capture"])
+    if capture is None and report and report.capture and Path(report.capture).exists():
+        capture = Path(report.capture)
     m = run.material
     parts = [f"<h1>polarface run: {html.escape(run_dir.name)}</h1>",
              (f'<p class="note">{html.escape(str(run_dir.resolve()))} · written {time.strftime("%Y-%m-%d %H:%M:%S %Z")}'
