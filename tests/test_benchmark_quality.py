@@ -28,6 +28,10 @@ from benchmarks.quality import (  # noqa: E402
     measure,
     run_suite,
 )
+from benchmarks.quality.scores import MethodScores
+from polarface.io.eval_scores import EvalReport
+from polarface.io.run_metrics import RunMetrics
+from polarface.jobs.baselines import BASELINES
 
 pytestmark = pytest.mark.slow  # the quick suite end to end, ~5 min on 2 cores
 
@@ -97,14 +101,23 @@ def test_outputs(quick):
     for m in SUITES["quick"].methods:
         run = root / "scenes" / "synthetic-clean" / "runs" / m
         assert (run / "scores.json").is_file() and (run / "eval").is_dir(), m
+        # every file the runner writes reads back through its type and writes the same bytes
+        text = (run / "scores.json").read_text()
+        assert json.dumps(MethodScores.read(run / "scores.json").to_json(), indent=2) + "\n" == text, m
+        assert saved["scenes"]["synthetic-clean"]["methods"][m] == json.loads(text), m
+        if m in BASELINES:
+            assert not (run / "metrics.json").exists() and (run / "bake_seconds.json").is_file(), m
+        else:
+            RunMetrics.read(run / "metrics.json")
+        EvalReport.read(run / "eval" / "report.json")
 
 
 def test_full_method_is_good(quick):
     """The reference itself must be a good fit, or the comparisons mean little."""
     s = _scene(quick[1])["methods"]["full"]
-    assert measure(s, "albedo_psnr") >= 35.0, s["textures"]
-    assert measure(s, "heldout_psnr") >= 35.0, s["held_out"]
-    assert s["textures"]["covered_fraction"] > 0.15
+    assert measure(s, "albedo_psnr") >= 35.0, s.measures.textures
+    assert measure(s, "heldout_psnr") >= 35.0, s.held_out
+    assert s.measures.textures.covered_fraction > 0.15
 
 
 @pytest.mark.parametrize("key", sorted(MARGINS), ids=lambda k: "-".join(k))

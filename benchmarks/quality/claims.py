@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+from benchmarks.quality.scores import MethodScores
+
 # (method, reference, measure, the paper's statement). Every measure here is oriented: see MEASURES.
 CLAIMS = [
     ("no_attenuation", "full", "albedo_psnr", "Fig. 8: ignoring the flash attenuation gives a wrong diffuse map"),
@@ -49,21 +51,23 @@ MEASURES = {
 }
 
 
-def measure(scores: dict, key: str) -> float | None:
-    t = scores["textures"]
+def measure(scores: MethodScores, key: str) -> float | None:
+    """A claim's measure (MEASURES) of one method's scores; None if it was not measured or is not finite."""
+    m = scores.measures
+    held_all = scores.held_out.all
     v = {
-        "albedo_psnr": t["albedo_psnr"],
-        "heldout_psnr": scores["held_out"].get("all", {}).get("psnr"),
-        "leak_gain": scores["leakage"]["gain_detail"]["correlation"],
-        "leak_gain_raw": scores["leakage"]["gain"]["correlation"],
-        "leak_normal": scores["leakage"]["normal_detail"]["correlation"],
-        "albedo_hf_error": scores["sharpness"]["albedo"]["band_rel_error"],
-        "normal_hf_error": scores["sharpness"]["normal"]["band_rel_error"],
+        "albedo_psnr": m.textures.albedo_psnr,
+        "heldout_psnr": None if held_all is None else held_all.psnr,
+        "leak_gain": m.leakage.gain_detail.correlation,
+        "leak_gain_raw": m.leakage.gain.correlation,
+        "leak_normal": m.leakage.normal_detail.correlation,
+        "albedo_hf_error": m.sharpness.albedo.band_rel_error,
+        "normal_hf_error": m.sharpness.normal.band_rel_error,
     }[key]
     return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else float(v)
 
 
-def check_claims(methods: dict[str, dict]) -> list[dict]:
+def check_claims(methods: dict[str, MethodScores]) -> list[dict]:
     out = []
     for method, ref, key, text in CLAIMS:
         if method not in methods or ref not in methods:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.quality.scores import MethodScores
 from benchmarks.quality.scoring import coverage_mask
 from benchmarks.scenes import HEAD_CREDIT
 from polarface.eval.textures import highpass
@@ -30,20 +31,21 @@ def _crop_window(mask: np.ndarray, detail: np.ndarray, size: int) -> tuple[int, 
     return int(y - h), int(x - h)
 
 
-def heldout_figure(meth: dict, names: list[str], scene: str):
+def heldout_figure(meth: dict[str, MethodScores], names: list[str], scene: str):
     """Held-out PSNR and FLIP per method, co-located vs novel light."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 3.8))
     x = np.arange(len(names))
-    for ax, key, label in ((axes[0], "psnr", "PSNR dB (higher is better)"), (axes[1], "flip", "FLIP (lower is better)")):
+    for ax, value, label in ((axes[0], lambda g: g.psnr, "PSNR dB (higher is better)"),
+                             (axes[1], lambda g: g.flip, "FLIP (lower is better)")):
         for _k, (group, off) in enumerate((("co-located", -0.2), ("novel", 0.2))):
-            vals = [meth[n]["held_out"].get(group, {}).get(key) for n in names]
+            vals = [None if (g := meth[n].held_out.get(group)) is None else value(g) for n in names]
             ax.bar(x + off, [np.nan if v is None else v for v in vals], 0.4, label=group)
         ax.set_xticks(x, names, rotation=35, ha="right")
         ax.set_title(f"held-out frames: {label}")
         ax.legend(fontsize=8)
-        if key == "psnr":
-            vals = [v for n in names for v in (meth[n]["held_out"].get("all", {}).get("psnr"),) if v is not None]
+        if ax is axes[0]:
+            vals = [a.psnr for n in names if (a := meth[n].held_out.all) is not None and np.isfinite(a.psnr)]
             if vals:
                 ax.set_ylim(max(0, min(vals) - 5), max(vals) + 2)
     fig.suptitle(f"{scene}: held-out fidelity")
@@ -51,19 +53,20 @@ def heldout_figure(meth: dict, names: list[str], scene: str):
     return fig
 
 
-def textures_figure(meth: dict, names: list[str], scene: str):
+def textures_figure(meth: dict[str, MethodScores], names: list[str], scene: str):
     """The texture measures the claims use, per method."""
     plt = _pyplot()
     x = np.arange(len(names))
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.8))
-    panels = [("albedo PSNR dB ↑", lambda s: s["textures"]["albedo_psnr"]),
-              ("normal mean error ° ↓", lambda s: s["textures"]["normal_mean_deg"]),
-              ("leakage: corr(albedo err, k_s), detail ↓", lambda s: s["leakage"]["gain_detail"]["correlation"]),
+    panels = [("albedo PSNR dB ↑", lambda s: s.measures.textures.albedo_psnr),
+              ("normal mean error ° ↓", lambda s: s.measures.textures.normal_mean_deg),
+              ("leakage: corr(albedo err, k_s), detail ↓", lambda s: s.measures.leakage.gain_detail.correlation),
               ("highest-band rel. error ↓ (albedo, normal)", None)]
     for ax, (title, f) in zip(axes, panels):
         if f is None:
             for _k, (mp, off) in enumerate((("albedo", -0.2), ("normal", 0.2))):
-                v = [meth[n]["sharpness"][mp]["band_rel_error"] for n in names]
+                v = [(meth[n].measures.sharpness.albedo if mp == "albedo" else meth[n].measures.sharpness.normal)
+                     .band_rel_error for n in names]
                 ax.bar(x + off, [np.nan if a is None else a for a in v], 0.4, label=mp)
             ax.legend(fontsize=8)
         else:
@@ -115,11 +118,11 @@ def renders_figure(entry: dict, names: list[str]):
     plt = _pyplot()
     meth = entry["methods"]
     runs = Path(entry["capture"]).parent / "runs"
-    frames = meth["full"]["frames"]
-    pick = next((f for f in frames if f["light"] == "novel"), frames[0] if frames else None)
+    frames = meth["full"].frames
+    pick = next((f for f in frames if f.light == "novel"), frames[0] if frames else None)
     if pick is None:
         return None
-    stem = Path(pick["name"]).stem
+    stem = Path(pick.name).stem
     imgs = [(n, runs / n / "eval" / f"{stem}_compare.png") for n in names]
     imgs = [(n, p) for n, p in imgs if p.is_file()]
     pix = [read_image(p).pixels[..., :3] for _, p in imgs]
@@ -146,7 +149,7 @@ def renders_figure(entry: dict, names: list[str]):
         ax.set_yticks([])
     axes[0, 1].set_ylabel("render", fontsize=8)
     axes[1, 1].set_ylabel("|error| 0 … 0.1", fontsize=8)
-    fig.suptitle(f"held-out frame {stem} ({pick['polarization']}, {pick['light']} light)", fontsize=9)
+    fig.suptitle(f"held-out frame {stem} ({pick.polarization}, {pick.light} light)", fontsize=9)
     fig.tight_layout()
     return fig
 

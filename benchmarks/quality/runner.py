@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import datetime
 import json
-import math
 import os
 import platform
 import shutil
@@ -14,6 +13,7 @@ from pathlib import Path
 
 from benchmarks.quality.claims import check_claims
 from benchmarks.quality.figures import make_figures
+from benchmarks.quality.scores import MethodScores, finite_json
 from benchmarks.quality.scoring import SCORING, coverage_mask, filled_mask, score_textures
 from benchmarks.quality.suites import (
     DEFAULT_OUT,
@@ -28,9 +28,12 @@ from benchmarks.quality.suites import (
 from benchmarks.quality.tables import fmt, format_markdown
 from benchmarks.scenes import head_available, scene_parameters, write_scene
 from polarface.config import ABLATIONS, FitConfig, with_overrides
+from polarface.io.run_metrics import RunMetrics
 from polarface.jobs.baselines import BASELINES, DESCRIPTIONS, write_baseline_run
 from polarface.jobs.baselines import VERSION as BASELINE_VERSION
 from polarface.jobs.evaluate import evaluate_run
+
+BAKE_TIME = "bake_seconds.json"  # a baseline run's projection time, {"seconds": s} (the runner's, not polarface's)
 
 
 def _log(msg: str, progress: bool) -> None:
@@ -114,13 +117,48 @@ def _method_key(method: str, cfg_full: FitConfig) -> dict:
     return json.loads(json.dumps(key))
 
 
+def _fit_costs(method: str, run: Path) -> dict:
+    """MethodScores' fit_seconds, peak_rss_mb, roughness_blend and records: from the run's metrics.json, or
+    for a baseline the projection's time (BAKE_TIME)."""
+    if method in BASELINES:
+        bake = _json_load(run / BAKE_TIME) or {}
+        return {"fit_seconds": bake.get("seconds"), "peak_rss_mb": None, "roughness_blend": None, "records": []}
+    m = RunMetrics.read(run / "metrics.json")
+    return {"fit_seconds": m.seconds_this_session, "peak_rss_mb": m.peak_rss_mb, "roughness_blend": m.roughness_blend,
+            "records": [s.records for s in m.steps]}
+
+
+def score_method(method: str, key: dict, run: Path, capture: Path, mask, thin, device: str) -> MethodScores:
+    """Evaluate RUN on the capture's val frames (RUN/eval/), score its maps against the ground truth over
+    `mask` (and `thin`: scoring.score_textures), and write RUN/scores.json."""
+    t1 = time.perf_counter()
+    report = evaluate_run(run, capture, out_dir=run / "eval", device=device, progress=False)
+    measures = score_textures(run, capture / "ground_truth", mask, thin=thin)
+    scores = MethodScores(
+        key=key, scoring=SCORING, method=method, kind="baseline" if method in BASELINES else "variant",
+        description=DESCRIPTIONS.get(method) or DERIVED_DESCRIPTIONS.get(method)
+        or OPTION_DESCRIPTIONS.get(method) or f"config.ABLATIONS[{method!r}] = {ABLATIONS.get(method)}",
+        held_out=report.means, lpips_reason=report.lpips_reason, frames=report.frames, measures=measures,
+        eval_seconds=time.perf_counter() - t1, **_fit_costs(method, run))
+    (run / "scores.json").write_text(json.dumps(scores.to_json(), indent=2) + "\n")
+    return scores
+
+
+def _cached_scores(path: Path, key: dict) -> MethodScores | None:
+    """RUN/scores.json if it was measured for this key and scoring version (InputError if it is malformed)."""
+    d = _json_load(path)
+    if not d or not isinstance(d, dict) or d.get("key") != key or d.get("scoring") != SCORING:
+        return None
+    return MethodScores.from_json(d, path)
+
+
 def _run_method(method: str, cfg_full: FitConfig, capture: Path, run: Path, device: str, progress: bool) -> dict:
     """Reconstruct (or bake a baseline into) RUN, resuming where possible; returns what identifies it."""
     from polarface.jobs.reconstruct import reconstruct
 
     key = _method_key(method, cfg_full)
     if method in BASELINES:
-        if _json_load(run / "baseline.json") and _json_load(run / "key.json") == key:
+        if _json_load(run / "baseline.json") and _json_load(run / "key.json") == key and _json_load(run / BAKE_TIME):
             return key
         if run.exists():
             shutil.rmtree(run)
@@ -128,7 +166,8 @@ def _run_method(method: str, cfg_full: FitConfig, capture: Path, run: Path, devi
         write_baseline_run(capture, run, method, cfg_full.resolution, device=device,
                            coverage_min_evidence=cfg_full.coverage_min_evidence)
         (run / "key.json").write_text(json.dumps(key) + "\n")
-        (run / "metrics.json").write_text(json.dumps({"seconds_this_session": time.perf_counter() - t}) + "\n")
+        # not a metrics.json: a baseline is no reconstruction, and RunMetrics.read would (rightly) refuse one
+        (run / BAKE_TIME).write_text(json.dumps({"seconds": time.perf_counter() - t}) + "\n")
         return key
     cfg = variant_config(cfg_full, method)
     saved = _json_load(run / "config.json")
@@ -145,7 +184,8 @@ def _run_method(method: str, cfg_full: FitConfig, capture: Path, run: Path, devi
 def run_suite(suite_name: str, out: Path = DEFAULT_OUT, *, device: str = "cpu", scenes=None, methods=None,
               figures: bool = True, force: bool = False, progress: bool = True,
               config_overrides: dict | None = None) -> dict:
-    """Run a suite (module docstring); returns the results dict also written to results.json.
+    """Run a suite (module docstring); returns the results (each scene's "methods": name -> `MethodScores`),
+    written to results.json as `results_json` gives them.
     config_overrides: fields of the full method's configuration to change (e.g. for a smaller trial run);
     they are recorded in the results."""
     suite = SUITES[suite_name]
@@ -184,39 +224,22 @@ def run_suite(suite_name: str, out: Path = DEFAULT_OUT, *, device: str = "cpu", 
             t_fit = time.perf_counter() - t0
             if mask is None:
                 mask, thin = coverage_mask(run), filled_mask(run)  # the full method's
-            cached = _json_load(scores_path)
-            if cached and cached.get("key") == key and cached.get("scoring") == SCORING:
-                scores = cached
-            else:
-                t1 = time.perf_counter()
-                report = evaluate_run(run, capture, out_dir=run / "eval", device=device, progress=False)
-                scores = {"key": key, "scoring": SCORING, "method": method,
-                          "kind": "baseline" if method in BASELINES else "variant",
-                          "description": DESCRIPTIONS.get(method) or DERIVED_DESCRIPTIONS.get(method)
-                          or OPTION_DESCRIPTIONS.get(method)
-                          or f"config.ABLATIONS[{method!r}] = {ABLATIONS.get(method)}",
-                          "held_out": report.means, "lpips_reason": report.lpips_reason,
-                          "frames": [f.__dict__ for f in report.frames],
-                          **score_textures(run, capture / "ground_truth", mask, thin=thin),
-                          "eval_seconds": time.perf_counter() - t1}
-                m = _json_load(run / "metrics.json") or {}
-                scores["fit_seconds"] = m.get("seconds_this_session")
-                scores["peak_rss_mb"] = m.get("peak_rss_mb")
-                scores["roughness_blend"] = m.get("roughness_blend")
-                scores["records"] = [p.get("records") for p in m.get("phases", [])]
-                scores_path.write_text(json.dumps(_finite(scores), indent=2) + "\n")
+            scores = _cached_scores(scores_path, key)
+            if scores is None:
+                scores = score_method(method, key, run, capture, mask, thin, device)
             entry["methods"][method] = scores
+            held_all = scores.held_out.all
             _log(f"{scene}: {method} done ({time.perf_counter() - t0:.0f} s, fit {t_fit:.0f} s): "
-                 f"held-out PSNR {fmt(scores['held_out'].get('all', {}).get('psnr'), 2)} dB, "
-                 f"albedo PSNR {fmt(scores['textures']['albedo_psnr'], 2)} dB", progress)
+                 f"held-out PSNR {fmt(held_all.psnr if held_all else None, 2)} dB, "
+                 f"albedo PSNR {fmt(scores.measures.textures.albedo_psnr, 2)} dB", progress)
             entry["claims"] = check_claims(entry["methods"])
             _write(root, results)
         # methods not asked for this time whose results are still current are reported too
         for method in VARIANTS + BASELINES:
-            cached = _json_load(sroot / "runs" / method / "scores.json")
-            if method not in entry["methods"] and cached and cached.get("scoring") == SCORING \
-                    and cached.get("key") == _method_key(method, cfg_full):
-                entry["methods"][method] = cached
+            if method not in entry["methods"]:
+                cached = _cached_scores(sroot / "runs" / method / "scores.json", _method_key(method, cfg_full))
+                if cached is not None:
+                    entry["methods"][method] = cached
         entry["claims"] = check_claims(entry["methods"])
         if figures:
             try:
@@ -226,16 +249,6 @@ def run_suite(suite_name: str, out: Path = DEFAULT_OUT, *, device: str = "cpu", 
                 _log(results["notes"][-1], progress)
         _write(root, results)
     return results
-
-
-def _finite(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    return x
 
 
 def machine(device: str) -> dict:
@@ -248,6 +261,13 @@ def machine(device: str) -> dict:
     return d
 
 
+def results_json(results: dict) -> dict:
+    """The results as results.json writes them: every method's scores in scores.json's layout."""
+    scenes = {name: {**entry, "methods": {m: s.to_json() for m, s in entry["methods"].items()}}
+              for name, entry in results["scenes"].items()}
+    return finite_json({**results, "scenes": scenes})
+
+
 def _write(root: Path, results: dict) -> None:
-    (root / "results.json").write_text(json.dumps(_finite(results), indent=2) + "\n")
+    (root / "results.json").write_text(json.dumps(results_json(results), indent=2) + "\n")
     (root / "results.md").write_text(format_markdown(results) + "\n")

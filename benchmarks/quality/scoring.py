@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.quality.scores import LeakageSet, SharpnessSet, TextureMeasures, ThinEvidenceScores
 from polarface.eval.metrics import psnr_from_mse
 from polarface.eval.textures import compare_textures, leakage, sharpness
 from polarface.io.images import read_image
@@ -28,7 +29,7 @@ def filled_mask(run: Path) -> np.ndarray:
     return code == FILLED_CODE
 
 
-def _thin_scores(r: dict, g: dict, thin: np.ndarray) -> dict:
+def _thin_scores(r: dict, g: dict, thin: np.ndarray) -> ThinEvidenceScores:
     """Albedo PSNR and normal error on the texels the full method had too little evidence for."""
     from polarface.textures.resize import resize_texture_image
 
@@ -40,8 +41,8 @@ def _thin_scores(r: dict, g: dict, thin: np.ndarray) -> dict:
     n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
     gn = gn / np.maximum(np.linalg.norm(gn, axis=-1, keepdims=True), 1e-12)
     ang = np.degrees(np.arccos(np.clip((n * gn).sum(-1), -1.0, 1.0)))
-    return {"texels": int(thin.sum()), "albedo_psnr": psnr_from_mse(max(float(np.mean((a - ga) ** 2)), 1e-20)),
-            "normal_mean_deg": float(ang.mean())}
+    return ThinEvidenceScores(texels=int(thin.sum()), albedo_psnr=psnr_from_mse(max(float(np.mean((a - ga) ** 2)), 1e-20)),
+                              normal_mean_deg=float(ang.mean()))
 
 
 def _scaled_psnr(a: np.ndarray, g: np.ndarray) -> float:
@@ -51,7 +52,7 @@ def _scaled_psnr(a: np.ndarray, g: np.ndarray) -> float:
     return psnr_from_mse(max(mse, 1e-20))
 
 
-def score_textures(run: Path, gt: Path, mask: np.ndarray, thin: np.ndarray | None = None) -> dict:
+def score_textures(run: Path, gt: Path, mask: np.ndarray, thin: np.ndarray | None = None) -> TextureMeasures:
     """Scores over the shared coverage `mask`; with `thin` (the full method's filled texels, where it
     had too little evidence), also "thin_evidence": the albedo and normals there."""
     from scipy import ndimage
@@ -68,22 +69,22 @@ def score_textures(run: Path, gt: Path, mask: np.ndarray, thin: np.ndarray | Non
     n_gt = resize_texture_image(g["normal"], res)
     # what a slightly blurred albedo gets wrong regardless of any leak, and skin's gain shares (pores)
     own_detail = np.log(np.maximum(ga.mean(axis=-1), 1e-3))
-    return {
-        "textures": tex.to_json(),
-        "albedo_psnr_scaled": _scaled_psnr(r["diffuse_albedo"][m].astype(np.float64), ga[m].astype(np.float64)),
-        "leakage": {
-            "gain": leakage(r["diffuse_albedo"], g["diffuse_albedo"], g["specular_gain"], m).to_json(),
-            "gain_detail": leakage(r["diffuse_albedo"], g["diffuse_albedo"], g["specular_gain"], m,
-                                   highpass_sigma=LEAK_SIGMA, control=own_detail).to_json(),
+    return TextureMeasures(
+        textures=tex,
+        albedo_psnr_scaled=_scaled_psnr(r["diffuse_albedo"][m].astype(np.float64), ga[m].astype(np.float64)),
+        leakage=LeakageSet(
+            gain=leakage(r["diffuse_albedo"], g["diffuse_albedo"], g["specular_gain"], m),
+            gain_detail=leakage(r["diffuse_albedo"], g["diffuse_albedo"], g["specular_gain"], m,
+                                highpass_sigma=LEAK_SIGMA, control=own_detail),
             # shading that normal detail leaves in a diffuse map: darker where the true normal tilts away
-            "normal_detail": leakage(r["diffuse_albedo"], g["diffuse_albedo"], n_gt[..., 2:3], m,
-                                     highpass_sigma=LEAK_SIGMA, control=own_detail).to_json(),
-        },
-        "sharpness": {
-            "albedo": sharpness(r["diffuse_albedo"], g["diffuse_albedo"], m, HF_SIGMA).to_json(),
-            "normal": sharpness(r["normal"][..., :2], g["normal"][..., :2], m, HF_SIGMA).to_json(),
-            "gain": sharpness(r["specular_gain"], g["specular_gain"], m, HF_SIGMA).to_json(),
-        },
-        "own_covered_fraction": float(coverage_mask(run).mean()) if (run / "textures" / "coverage.png").is_file() else None,
-        "thin_evidence": _thin_scores(r, g, thin) if thin is not None and thin.any() else None,
-    }
+            normal_detail=leakage(r["diffuse_albedo"], g["diffuse_albedo"], n_gt[..., 2:3], m,
+                                  highpass_sigma=LEAK_SIGMA, control=own_detail),
+        ),
+        sharpness=SharpnessSet(
+            albedo=sharpness(r["diffuse_albedo"], g["diffuse_albedo"], m, HF_SIGMA),
+            normal=sharpness(r["normal"][..., :2], g["normal"][..., :2], m, HF_SIGMA),
+            gain=sharpness(r["specular_gain"], g["specular_gain"], m, HF_SIGMA),
+        ),
+        own_covered_fraction=float(coverage_mask(run).mean()) if (run / "textures" / "coverage.png").is_file() else None,
+        thin_evidence=_thin_scores(r, g, thin) if thin is not None and thin.any() else None,
+    )

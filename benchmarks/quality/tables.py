@@ -6,6 +6,7 @@ import math
 
 from benchmarks.quality.claims import CLAIMS, MEASURES
 from benchmarks.scenes import HEAD_CREDIT
+from polarface.io.eval_scores import GroupMeans
 
 
 def fmt(v, digits: int = 2) -> str:
@@ -14,7 +15,13 @@ def fmt(v, digits: int = 2) -> str:
     return f"{v:.{digits}f}"
 
 
+# a group without frames (not in the eval report): every cell "—"
+_NO_FRAMES = GroupMeans(frames=0, psnr=math.nan, ssim=math.nan, flip=math.nan, lpips=None)
+
+
 def format_markdown(results: dict) -> str:
+    """results.md: a table of held-out scores and one of texture scores per scene (each scene's "methods":
+    name -> `MethodScores`), the claims per scene and, with several scenes, across them."""
     m = results["machine"]
     lines = [f"## Quality benchmark, suite `{results['suite']}`", "",
              f"{results['description']}. Measured {results['date']} on {m['machine']} ({m['cpus']} CPUs), "
@@ -30,12 +37,11 @@ def format_markdown(results: dict) -> str:
                   "| method | PSNR co-located | PSNR novel light | PSNR all | SSIM all | FLIP all | LPIPS all | fit s |",
                   "|---|---|---|---|---|---|---|---|"]
         for name, s in meth.items():
-            h = s["held_out"]
-            a = h.get("all", {})
-            lines.append(f"| {name} | {fmt(h.get('co-located', {}).get('psnr'))} | {fmt(h.get('novel', {}).get('psnr'))} "
-                         f"| {fmt(a.get('psnr'))} | {fmt(a.get('ssim'), 4)} | {fmt(a.get('flip'), 4)} "
-                         f"| {fmt(a.get('lpips'), 4)} | {fmt(s.get('fit_seconds'), 0)} |")
-        reasons = {s.get("lpips_reason") for s in meth.values() if s.get("lpips_reason")}
+            h, a = s.held_out, s.held_out.all or _NO_FRAMES
+            lines.append(f"| {name} | {fmt((h.co_located or _NO_FRAMES).psnr)} | {fmt((h.novel or _NO_FRAMES).psnr)} "
+                         f"| {fmt(a.psnr)} | {fmt(a.ssim, 4)} | {fmt(a.flip, 4)} "
+                         f"| {fmt(a.lpips, 4)} | {fmt(s.fit_seconds, 0)} |")
+        reasons = {s.lpips_reason for s in meth.values() if s.lpips_reason}
         if reasons:
             lines += ["", f"LPIPS not computed: {sorted(reasons)[0]}."]
         lines += ["", "Textures against the ground truth, over the texels the full method covers:", "",
@@ -44,14 +50,15 @@ def format_markdown(results: dict) -> str:
                   "| HF energy albedo | HF energy normal |",
                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for name, s in meth.items():
-            t, lk, sh = s["textures"], s["leakage"], s["sharpness"]
+            m = s.measures
+            t, lk, sh = m.textures, m.leakage, m.sharpness
             lines.append(
-                f"| {name} | {fmt(t['albedo_psnr'])} | {fmt(s['albedo_psnr_scaled'])} | {fmt(t['albedo_mean_rel_error'], 4)} "
-                f"| {fmt(t['normal_mean_deg'])} | {fmt(t['normal_median_deg'])} | {fmt(t['gain_correlation'], 3)} "
-                f"| {fmt(t['gain_rel_error'], 3)} | {fmt(lk['gain']['correlation'], 3)} "
-                f"| {fmt(lk['gain_detail']['correlation'], 3)} | {fmt(lk['normal_detail']['correlation'], 3)} "
-                f"| {fmt(sh['albedo']['band_rel_error'], 3)} | {fmt(sh['normal']['band_rel_error'], 3)} "
-                f"| {fmt(sh['albedo']['energy_ratio'], 3)} | {fmt(sh['normal']['energy_ratio'], 3)} |")
+                f"| {name} | {fmt(t.albedo_psnr)} | {fmt(m.albedo_psnr_scaled)} | {fmt(t.albedo_mean_rel_error, 4)} "
+                f"| {fmt(t.normal_mean_deg)} | {fmt(t.normal_median_deg)} | {fmt(t.gain_correlation, 3)} "
+                f"| {fmt(t.gain_rel_error, 3)} | {fmt(lk.gain.correlation, 3)} "
+                f"| {fmt(lk.gain_detail.correlation, 3)} | {fmt(lk.normal_detail.correlation, 3)} "
+                f"| {fmt(sh.albedo.band_rel_error, 3)} | {fmt(sh.normal.band_rel_error, 3)} "
+                f"| {fmt(sh.albedo.energy_ratio, 3)} | {fmt(sh.normal.energy_ratio, 3)} |")
         if entry["claims"]:
             lines += ["", "The paper's claims (margin > 0: the method is worse than the reference, as claimed; "
                       "|margin| ≤ the measure's resolution — 0.2 dB, 0.05 in a correlation, 0.02 in a band error — "
