@@ -7,8 +7,8 @@ display images, sRGB(clip(linear, 0, 1)), as the paper's Table 1: masked PSNR, S
 LPIPS-AlexNet where its weights are present on the machine (else null, with the reason).
 
 Outputs, in OUT (default RUN_DIR/eval/): `<stem>_compare.png` per val frame (target | render | error
-heat map, 8-bit sRGB), `report.json` (or the path given), and for each render request
-`requests/<name>/<stem>.exr|.png|_mask.png`.
+heat map, 8-bit sRGB), `report.json` (or the path given; its schema is `polarface.io.eval_scores.EvalReport`),
+and for each render request `requests/<name>/<stem>.exr|.png|_mask.png`.
 """
 
 from __future__ import annotations
@@ -55,13 +55,13 @@ def _mean(values: list[float | None]) -> float | None:
 def summarize(frames: list[FrameScore]) -> EvalMeans:
     """Means over frames: all of them, per polarization and per light kind (groups without frames are left out).
     A mean is null when one of its frames has no value (LPIPS without weights)."""
-    groups = {"all": frames}
-    for pol in ("cross", "parallel"):
-        groups[pol] = [f for f in frames if f.polarization == pol]
-    for light in ("co_located", "novel"):
-        groups[light] = [f for f in frames if f.light == light.replace("_", "-")]
-    return EvalMeans(**{name: GroupMeans(frames=len(fs), **{k: _mean([getattr(f, k) for f in fs]) for k in METRICS})
-                        for name, fs in groups.items() if fs})
+    def means(fs: list[FrameScore]) -> GroupMeans | None:
+        return GroupMeans(frames=len(fs), **{k: _mean([getattr(f, k) for f in fs]) for k in METRICS}) if fs else None
+
+    return EvalMeans(all=means(frames), cross=means([f for f in frames if f.polarization == "cross"]),
+                     parallel=means([f for f in frames if f.polarization == "parallel"]),
+                     co_located=means([f for f in frames if f.light == "co-located"]),
+                     novel=means([f for f in frames if f.light == "novel"]))
 
 
 def heat_map(error: np.ndarray, mask: np.ndarray | None = None, scale: float = ERROR_SCALE) -> np.ndarray:
