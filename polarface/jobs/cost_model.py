@@ -56,6 +56,15 @@ RSS_B_PER_TEXEL = 122.0  # bytes per final texel
 # 305,700 s of fitting + 1,760 s setup on the CPU; ray casting (CPU, unchanged) 890 s.
 # (305,700 + 1,760) / GPU_SPEEDUP + 890 = 5,400 s (90 min) gives:
 GPU_SPEEDUP = 68.0  # fitting and setup on a GPU against the model's CPU (paper: 90 min on an RTX A6000)
+# --solver gn: one iteration is a full pass over the level's records (normal equations: shading, the
+# batched Jacobian, the per-texel sums) + one small system per texel. Measured on the tiny synthetic
+# capture (benchmarks.speed --compare and the convergence suite, docs/benchmarks.md, cpu-2c, 2 threads,
+# shared): 1.5-2.5 s for 0.31-0.38 M records at 64²-256²
+GN_IT_S_PER_RECORD = 4.5e-6  # s per record of the level, per pass
+GN_IT_S_PER_TEXEL = 5.0e-6  # s per texel of the level, per pass (per-texel solve, accumulators, prior)
+GN_RSS_B_PER_TEXEL = 720.0  # bytes per texel of the finest level: per-level sums (54 float32 channels in
+# the diffuse step), their total, the accepted point's copy
+GN_RSS_CHUNK_MB = 400.0  # one chunk of 131,072 records: G-buffer, Jacobians, the batched backward's graph
 MODEL_SOURCE = ("fitted to benchmarks.speed on one contended core of cpu-2c (docs/benchmarks.md): an idle "
                 "machine with more threads is up to ~2-3x faster; GPU: scaled to the paper's reported 90 min, "
                 "not measured")
@@ -69,6 +78,7 @@ class LevelWork:
     batch_records: float  # records in one iteration's batch
     min_iterations: int
     max_iterations: int
+    solver: str = "adam"  # "gn": an iteration is a full pass (batch_records = records)
 
 
 @dataclass(frozen=True)
@@ -106,8 +116,11 @@ class Estimate:
         return self.ray_cast_s + self.setup_s + self.fit_s_max
 
 
-def seconds_per_iteration(batch_records: float, resolution: int, device: str = "cpu") -> float:
-    s = IT_S_PER_RECORD * batch_records + IT_S_PER_TEXEL * resolution * resolution
+def seconds_per_iteration(batch_records: float, resolution: int, device: str = "cpu", solver: str = "adam") -> float:
+    if solver == "gn":
+        s = GN_IT_S_PER_RECORD * batch_records + GN_IT_S_PER_TEXEL * resolution * resolution
+    else:
+        s = IT_S_PER_RECORD * batch_records + IT_S_PER_TEXEL * resolution * resolution
     return s / GPU_SPEEDUP if device == "cuda" else s
 
 
@@ -124,15 +137,17 @@ def estimate(steps: list[StepWork] | tuple[StepWork, ...], final_resolution: int
         for lv in s.levels:
             if lv.frames == 0:
                 continue
-            sit = seconds_per_iteration(lv.batch_records, lv.resolution, device)
+            sit = seconds_per_iteration(lv.batch_records, lv.resolution, device, lv.solver)
             c = LevelCost(lv.resolution, sit, sit * lv.min_iterations, sit * lv.max_iterations)
             levels.append((s.name, c))
             fit_min += c.seconds_min
             fit_max += c.seconds_max
     step_records = max((s.records for s in steps), default=0.0)
-    batch = max((lv.batch_records for s in steps for lv in s.levels), default=0.0)
+    batch = max((lv.batch_records for s in steps for lv in s.levels if lv.solver != "gn"), default=0.0)
     peak = (RSS_B_PER_RECORD * step_records + RSS_B_PER_BATCH_RECORD * batch
             + RSS_B_PER_TEXEL * final_resolution ** 2) / 2**20
+    if any(lv.solver == "gn" for s in steps for lv in s.levels):
+        peak += GN_RSS_CHUNK_MB + GN_RSS_B_PER_TEXEL * final_resolution ** 2 / 2**20
     if not gpu:
         peak += RSS_BASE_MB
     return Estimate(ray, setup, fit_min, fit_max, peak, tuple(levels), "cuda" if gpu else "cpu")

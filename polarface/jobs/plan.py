@@ -92,6 +92,10 @@ def steps_for(capture: Capture, cfg: FitConfig, surveys: dict[int, FrameSurvey])
         for r in cfg.levels():
             kept = [k for k in (_kept(surveys[i], r, cfg.coarse_to_fine) for i in ids) if k > 0]
             n = len(kept)
+            if cfg.solver == "gn":  # an iteration is a full pass; at least 3 (two accepted steps in a row)
+                levels.append(cost_model.LevelWork(r, sum(kept), n, sum(kept), min(3, sched.gn_iterations),
+                                                   sched.gn_iterations, "gn"))
+                continue
             batch = sum(kept) / n * min(sched.batch_frames, n) if n else 0.0
             levels.append(cost_model.LevelWork(r, sum(kept), n, batch, it_min, sched.max_iterations))
         steps.append(cost_model.StepWork(phase.name, len(ids), total, tuple(levels)))
@@ -235,6 +239,9 @@ def _mb(mb: float) -> str:
 
 def _its(cfg: FitConfig) -> str:
     s = cfg.schedule
+    if cfg.solver == "gn":
+        return (f"solver gn: 3-{s.gn_iterations} full passes a level (a level stops when an undamped step gains "
+                f"less than {s.gn_rel_tol:g} of its loss)")
     lo = min(s.max_iterations, max(s.min_iterations, 2 * s.window))
     return f"{lo} iterations a level" if lo == s.max_iterations else \
         f"{lo}-{s.max_iterations} iterations a level (a level stops when its loss settles)"
@@ -249,8 +256,8 @@ def format_plan(plan: Plan) -> str:
               f"mesh {plan.capture.mesh.n_faces:,} triangles")]
     for what, value, why in plan.choices:
         lines.append(f"  {what:<11s} {value} ({why})")
-    lines.append(f"  levels      {' -> '.join(str(r) for r in cfg.levels())}, "
-                 f"{_its(cfg)}, batches of {sched.batch_frames} frames")
+    batches = "" if cfg.solver == "gn" else f", batches of {sched.batch_frames} frames"
+    lines.append(f"  levels      {' -> '.join(str(r) for r in cfg.levels())}, {_its(cfg)}{batches}")
     cost_of = {(name, c.resolution): c for name, c in est.levels}
     for s in plan.steps:
         lines.append(f"  step {s.name}: {s.frames} frames, ~{s.records:,.0f} records ({s.records * 24 / 2**20:.0f} MB)")
@@ -260,7 +267,8 @@ def format_plan(plan: Plan) -> str:
                 lines.append(f"    {lv.resolution:>5d}²: no record keeps a weight (skipped)")
                 continue
             lines.append(f"    {lv.resolution:>5d}²: {lv.frames} frames, ~{lv.records:,.0f} records, "
-                         f"~{lv.batch_records:,.0f} a batch, ~{c.seconds_per_iteration:.2g} s/it: "
+                         f"~{lv.batch_records:,.0f} {'a pass' if lv.solver == 'gn' else 'a batch'}, "
+                         f"~{c.seconds_per_iteration:.2g} s/it: "
                          f"{span(c.seconds_min, c.seconds_max)}")
     lines.append(f"  time        ~{span(est.seconds_min, est.seconds_max)} on {est.device} "
                  f"(ray casting {_dur(est.ray_cast_s)}, setup {_dur(est.setup_s)}, fitting "

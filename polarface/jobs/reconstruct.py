@@ -187,13 +187,18 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
             "level_state": {"iteration": ls.iteration, "history": ls.history, "optimizer": ls.optimizer,
                             "generator": ls.generator},
             "metrics": {"phases": [s.to_json() for s in steps], "records": {}}, "total_iterations": total_iters,
-            "evidence": evidence})
+            "evidence": evidence, "step_evidence": step_evidence})
 
-    evidence = None
+    def as_array(x):
+        return x.numpy() if isinstance(x, torch.Tensor) else x
+
+    # evidence: per final texel, the minimum over the finished steps of step_evidence, a step's maximum
+    # over its levels of the level's evidence (sum of W) upsampled to the final resolution: a texel
+    # seen only at a coarser level (video frames whose footprint exceeds a final texel) holds that
+    # level's answer, and counts as seen for the fill and coverage.png
+    evidence = step_evidence = None
     if state is not None:
-        evidence = state.get("evidence")
-        if isinstance(evidence, torch.Tensor):
-            evidence = evidence.numpy()
+        evidence, step_evidence = as_array(state.get("evidence")), as_array(state.get("step_evidence"))
     else:  # the run's state from the start: killed during ray casting, it resumes (records cached per frame)
         save(0, 0, lstate)
     for pi, phase in enumerate(phases):
@@ -255,9 +260,11 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
                          result.iterations, result.final_loss, "converged" if result.converged else "max iterations",
                          result.records, result.seconds)
                 lstate = LevelState()
+                ev = upsample_evidence(data.evidence.cpu().numpy(), levels[-1])
+                step_evidence = ev if step_evidence is None else np.maximum(step_evidence, ev)
                 if li == len(levels) - 1:
-                    ev = data.evidence.cpu().numpy()
-                    evidence = ev if evidence is None else np.minimum(evidence, ev)
+                    evidence = step_evidence if evidence is None else np.minimum(evidence, step_evidence)
+                    step_evidence = None
                     steps[pi].views = views_summary(data.views)
                 del data
                 nxt = (pi, li + 1) if li + 1 < len(levels) else (pi + 1, 0)
@@ -290,6 +297,13 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
 FEW_VIEWS_WARNING = 3  # warn when the median texel seen at all was seen from fewer frames than this
 
 
+def upsample_evidence(evidence: np.ndarray, resolution: int) -> np.ndarray:
+    """A level's (r, r) evidence on the final (R, R) texels, each coarse texel's value on the R/r x R/r
+    texels it covers."""
+    f = resolution // evidence.shape[0]
+    return evidence if f <= 1 else np.kron(evidence, np.ones((f, f), dtype=evidence.dtype))
+
+
 def views_summary(views: torch.Tensor | None) -> ViewsMetrics:
     """Of the texels some frame sees at the last level: how many, the median number of frames that see
     each, and the share seen by only one or two frames (`optim.fit.LevelData.views`)."""
@@ -320,7 +334,8 @@ def views_warning(steps: list[StepMetrics]) -> str | None:
 def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVariables,
                    evidence: np.ndarray) -> EvidenceMetrics:
     """Textures (filled where evidence is thin, dilated past the UV charts), coverage, material, mesh.
-    `evidence` is the per-texel sum of W at the final level (the minimum over the steps); coverage.png
+    `evidence` is the per-texel sum of W at the level that saw the texel best (`upsample_evidence`; the
+    minimum over the steps); coverage.png
     marks texels with at least cfg.coverage_min_evidence of it (255) and, with cfg.fill_unseen, the
     texels below it that were filled from their chart (FILLED_CODE, `polarface.rundir`). Returns the
     evidence summary for metrics.json: texels inside the charts, the share of them with enough
