@@ -112,12 +112,22 @@ def test_clipped_pixels_are_dropped_from_the_records_and_counted(synthetic_tiny_
 
 @pytest.mark.slow
 def test_reconstruct_reports_clipped_pixels_and_marks_filled_texels(synthetic_tiny_capture, tmp_path):
+    import json
+
     from polarface.config import make_config
     from polarface.jobs.reconstruct import reconstruct
     from polarface.rundir import FILLED_CODE
 
     cap_dir = tmp_path / "capture"
     shutil.copytree(synthetic_tiny_capture, cap_dir, ignore=shutil.ignore_patterns("ground_truth"))
+    m = json.loads((cap_dir / "capture.json").read_text())  # 3 training frames a polarization: some
+    kept = {"cross": 0, "parallel": 0}  # texels no level sees, to be filled
+    for f in m["frames"]:
+        if f.get("split", "train") == "train":
+            kept[f["polarization"]] += 1
+            if kept[f["polarization"]] > 3:
+                f["split"] = "val"
+    (cap_dir / "capture.json").write_text(json.dumps(m))
     cap = load_capture(cap_dir)
     frame = next(f for f in cap.frames if f.polarization == "cross" and f.split == "train")
     img = read_image(frame.file_path)
@@ -176,7 +186,7 @@ def test_a_full_capture_counts_its_views_and_does_not_warn(smoke_run):
         assert p["views"]["median_views"] <= p["frames"]
 
 
-def test_upsample_evidence_spreads_a_coarse_texel_over_the_texels_it_covers():
+def test_upsample_evidence_puts_a_coarse_texel_on_the_texels_it_covers():
     from polarface.jobs.reconstruct import upsample_evidence
 
     ev = np.arange(4, dtype=np.float32).reshape(2, 2)
@@ -188,8 +198,8 @@ def test_upsample_evidence_spreads_a_coarse_texel_over_the_texels_it_covers():
 @pytest.mark.slow
 def test_texels_seen_only_at_a_coarser_level_are_not_filled_over(synthetic_tiny_capture, tmp_path):
     """Video frames only (their footprint exceeds a texel at 256², so the last level keeps almost no
-    records): the maps hold the coarser levels' answer, which counts as seen — coverage.png marks it
-    seen and the fill leaves it (before, every texel was 'filled' and the normal map came out flat)."""
+    records): the maps hold the coarser levels' answer and the fill leaves it (before, every texel was
+    'filled' from a blur of its chart and the normal map came out flat)."""
     from polarface.config import make_config
     from polarface.jobs.reconstruct import reconstruct
 
@@ -197,6 +207,6 @@ def test_texels_seen_only_at_a_coarser_level_are_not_filled_over(synthetic_tiny_
     m = reconstruct(synthetic_tiny_capture, tmp_path / "run", cfg, progress=False, report=False)
     last = [s.levels[-1].records for s in m.steps]
     assert all(r < 0.1 * s.levels[0].records for r, s in zip(last, m.steps)), last
-    assert m.evidence.seen_share > 0.3, m.evidence
+    assert m.evidence.filled_texels < 0.5 * m.evidence.chart_texels, m.evidence
     code = np.rint(read_image(tmp_path / "run" / "textures" / "coverage.png").pixels[..., 0] * 255)
-    assert (code == 255).mean() > 0.1
+    assert (code == 64).sum() == m.evidence.filled_texels

@@ -187,18 +187,20 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
             "level_state": {"iteration": ls.iteration, "history": ls.history, "optimizer": ls.optimizer,
                             "generator": ls.generator},
             "metrics": {"phases": [s.to_json() for s in steps], "records": {}}, "total_iterations": total_iters,
-            "evidence": evidence, "step_evidence": step_evidence})
+            "evidence": evidence, "fill_evidence": fill_evidence, "step_fill_evidence": step_fill})
 
     def as_array(x):
         return x.numpy() if isinstance(x, torch.Tensor) else x
 
-    # evidence: per final texel, the minimum over the finished steps of step_evidence, a step's maximum
-    # over its levels of the level's evidence (sum of W) upsampled to the final resolution: a texel
-    # seen only at a coarser level (video frames whose footprint exceeds a final texel) holds that
-    # level's answer, and counts as seen for the fill and coverage.png
-    evidence = step_evidence = None
+    # evidence: per final texel, the sum of W at the last level, the minimum over the finished steps
+    # (coverage.png, evidence.exr). fill_evidence: the same with each step's maximum over its levels of
+    # the level's evidence upsampled to the final resolution (step_fill, the current step's so far): a
+    # texel seen only at a coarser level (video frames whose footprint exceeds a final texel) holds that
+    # level's answer, and the fill leaves it
+    evidence = fill_evidence = step_fill = None
     if state is not None:
-        evidence, step_evidence = as_array(state.get("evidence")), as_array(state.get("step_evidence"))
+        evidence = as_array(state.get("evidence"))
+        fill_evidence, step_fill = as_array(state.get("fill_evidence")), as_array(state.get("step_fill_evidence"))
     else:  # the run's state from the start: killed during ray casting, it resumes (records cached per frame)
         save(0, 0, lstate)
     for pi, phase in enumerate(phases):
@@ -260,11 +262,13 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
                          result.iterations, result.final_loss, "converged" if result.converged else "max iterations",
                          result.records, result.seconds)
                 lstate = LevelState()
-                ev = upsample_evidence(data.evidence.cpu().numpy(), levels[-1])
-                step_evidence = ev if step_evidence is None else np.maximum(step_evidence, ev)
+                ev = data.evidence.cpu().numpy()
+                up = upsample_evidence(ev, levels[-1])
+                step_fill = up if step_fill is None else np.maximum(step_fill, up)
                 if li == len(levels) - 1:
-                    evidence = step_evidence if evidence is None else np.minimum(evidence, step_evidence)
-                    step_evidence = None
+                    evidence = ev if evidence is None else np.minimum(evidence, ev)
+                    fill_evidence = step_fill if fill_evidence is None else np.minimum(fill_evidence, step_fill)
+                    step_fill = None
                     steps[pi].views = views_summary(data.views)
                 del data
                 nxt = (pi, li + 1) if li + 1 < len(levels) else (pi + 1, 0)
@@ -273,7 +277,7 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
         start_level = 0
         del records
 
-    evidence_summary = _write_outputs(capture, out, cfg, variables, evidence)
+    evidence_summary = _write_outputs(capture, out, cfg, variables, evidence, fill_evidence)
     warns = [w for w in (views_warning(steps),) if w]
     for w in warns:
         log.warning("%s", w)
@@ -298,8 +302,8 @@ FEW_VIEWS_WARNING = 3  # warn when the median texel seen at all was seen from fe
 
 
 def upsample_evidence(evidence: np.ndarray, resolution: int) -> np.ndarray:
-    """A level's (r, r) evidence on the final (R, R) texels, each coarse texel's value on the R/r x R/r
-    texels it covers."""
+    """A level's (r, r) evidence on the final (R, R) texels: each coarse texel's sum on every one of the
+    (R/r)² texels it covers — the value there is backed by that much evidence at that level's scale."""
     f = resolution // evidence.shape[0]
     return evidence if f <= 1 else np.kron(evidence, np.ones((f, f), dtype=evidence.dtype))
 
@@ -332,12 +336,13 @@ def views_warning(steps: list[StepMetrics]) -> str | None:
 
 
 def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVariables,
-                   evidence: np.ndarray) -> EvidenceMetrics:
+                   evidence: np.ndarray, fill_evidence: np.ndarray | None = None) -> EvidenceMetrics:
     """Textures (filled where evidence is thin, dilated past the UV charts), coverage, material, mesh.
-    `evidence` is the per-texel sum of W at the level that saw the texel best (`upsample_evidence`; the
-    minimum over the steps); coverage.png
+    `evidence` is the per-texel sum of W at the final level (the minimum over the steps); coverage.png
     marks texels with at least cfg.coverage_min_evidence of it (255) and, with cfg.fill_unseen, the
-    texels below it that were filled from their chart (FILLED_CODE, `polarface.rundir`). Returns the
+    texels that were filled from their chart (FILLED_CODE, `polarface.rundir`). The fill's trust comes
+    from `fill_evidence` (the evidence at the level that saw the texel best, `upsample_evidence`;
+    default `evidence`): a texel only a coarser level saw keeps that level's answer. Returns the
     evidence summary for metrics.json: texels inside the charts, the share of them with enough
     evidence, their median evidence, texels filled."""
     tex = variables.textures().to_images()
@@ -348,9 +353,10 @@ def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVa
         inside = evidence[charts]
         summary.seen_share = float(np.mean(inside >= cfg.coverage_min_evidence))
         summary.median_evidence = float(np.median(inside))
-    if cfg.fill_unseen and evidence is not None and evidence.shape == charts.shape:
+    fill_evidence = evidence if fill_evidence is None else fill_evidence
+    if cfg.fill_unseen and fill_evidence is not None and fill_evidence.shape == charts.shape:
         n, labels = chart_labels(charts)
-        trust = np.clip(evidence / max(cfg.coverage_min_evidence, 1e-12), 0.0, 1.0)
+        trust = np.clip(fill_evidence / max(cfg.coverage_min_evidence, 1e-12), 0.0, 1.0)
         for k, v in tex.items():
             if v.shape[:2] == charts.shape:
                 tex[k], changed = fill_unseen(v, trust, labels, n)
