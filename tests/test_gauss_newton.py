@@ -200,3 +200,17 @@ def test_gn_run_resumes_exactly_from_a_mid_level_checkpoint(synthetic_tiny_captu
     for k in a.textures:
         np.testing.assert_array_equal(a.textures[k], b.textures[k], err_msg=k)
     assert a.material == b.material
+
+
+def test_convergence_rule():
+    """Two accepted steps in a row, the last gaining < gn_rel_tol: converged; a rejection (the loss
+    repeated) is not convergence; a stall of damped steps over STALL_WINDOW iterations is."""
+    cfg = make_config("smoke", solver="gn", gn_rel_tol=1e-3)
+    assert not gn.converged_gn([1.0, 0.5], cfg)
+    assert gn.converged_gn([1.0, 0.5, 0.49999], cfg)
+    assert not gn.converged_gn([1.0, 0.5, 0.5], cfg)  # rejected
+    assert not gn.converged_gn([1.0, 0.6, 0.5], cfg)
+    w = gn.STALL_WINDOW
+    stall = [1.0] + [0.5] * (2 * w - 2) + [0.4999]
+    assert gn.converged_gn(stall, cfg)
+    assert not gn.converged_gn([1.0] + [0.5] * (w - 1) + [0.4999], cfg)  # too early in the level for the stall rule

@@ -366,13 +366,21 @@ def _restore(variables: FitVariables, snap: dict[str, torch.Tensor]) -> None:
         variables.tensors[k] = v.clone()
 
 
+STALL_WINDOW = 4  # ... or the last STALL_WINDOW iterations together gained less than 2 gn_rel_tol
+
+
 def converged_gn(history: list[float], cfg: FitConfig) -> bool:
-    """The last two iterations' steps were both accepted (a rejected one repeats the loss before it) and
-    the last lowered the level's loss by less than gn_rel_tol: a step that was not cut back by damping
-    found little left to gain."""
+    """Either the last two iterations' steps were both accepted (a rejected one repeats the loss before
+    it) and the last lowered the level's loss by less than gn_rel_tol — a step not cut back by damping
+    found little left to gain — or, from 2 STALL_WINDOW iterations on, the last STALL_WINDOW together
+    lowered it by less than 2 gn_rel_tol (damped steps that keep being cut back: the linearization is the
+    limit, not the data)."""
+    tol = cfg.schedule.gn_rel_tol
+    if len(history) >= 2 * STALL_WINDOW and history[-1 - STALL_WINDOW] - history[-1] < 2 * tol * abs(history[-1 - STALL_WINDOW]):
+        return True
     if len(history) < 3 or not history[-3] > history[-2] > history[-1]:
         return False
-    return (history[-2] - history[-1]) < cfg.schedule.gn_rel_tol * abs(history[-2])
+    return (history[-2] - history[-1]) < tol * abs(history[-2])
 
 
 def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: MeshTensors, frames: FrameTable,
