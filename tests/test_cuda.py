@@ -53,3 +53,38 @@ def test_reconstruct_and_evaluate_with_device_cuda(synthetic_tiny_capture, tmp_p
                  "--quiet"]) == 0
     means = json.loads(rep.read_text())["means"]
     assert means["all"]["psnr"] > 25.0  # 60 iterations a level already reproduce the held-out views
+
+
+def test_gauss_newton_normal_equations_on_cuda_match_cpu():
+    """--solver gn's sums (lookup adjoint, batched Jacobian, Schur step) on the GPU equal the CPU's in
+    float64 (random G-buffer, the specular step: maps and globals)."""
+    from test_gauss_newton import _problem
+
+    from polarface.optim import gauss_newton as gn
+    from polarface.optim.params import FitVariables
+
+    cfg, phase, v, gb, light, res = _problem("specular")
+    out = {}
+    for dev in ("cpu", "cuda"):
+        w = FitVariables({k: t.to(dev) for k, t in v.tensors.items()})
+        g = type(gb)(**{k: t.to(dev) for k, t in gb.__dict__.items()})
+        eq = gn.normal_equations(w, phase, lambda g=g: [g], light.to(dev), cfg, res, None)
+        st, sg = gn.solve_step(eq, gn.Layout(phase.trainable), 1e-2, torch.ones(res, res, dtype=torch.bool, device=dev))
+        out[dev] = (eq.loss, eq.tex.cpu(), st.cpu(), sg.cpu())
+    assert abs(out["cuda"][0] - out["cpu"][0]) <= 1e-10 * out["cpu"][0]
+    for a, b in zip(out["cuda"][1:], out["cpu"][1:]):
+        assert float((a - b).abs().max()) <= 1e-8 * float(b.abs().max() + 1e-30)
+
+
+def test_reconstruct_with_solver_gn_on_cuda(synthetic_tiny_capture, tmp_path):
+    from polarface.cli import main
+
+    run = tmp_path / "run"
+    assert main(["reconstruct", str(synthetic_tiny_capture), "--out", str(run), "--preset", "smoke",
+                 "--solver", "gn", "--device", "cuda", "--quiet"]) == 0
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["device"].startswith("cuda") and m["cuda_peak_mb"] > 0
+    for ph in m["phases"]:
+        for lv in ph["levels"]:
+            h = lv["loss_history"]
+            assert all(b <= a for a, b in zip(h, h[1:])) and h[-1] < h[0]
