@@ -137,7 +137,7 @@ def _gn_pass_rate(phase, data, mesh, frames, light, cfg0, res, fresh, iterations
     wall = statistics.median(w for w, _ in times)
     cpu = statistics.median(c for _, c in times)
     n = len(data.records)
-    return {"phase": phase.name, "resolution": res, "backend": "gn", "backend_run": "gn (full pass)",
+    return {"phase": phase.name, "resolution": res, "backend": "gn", "backend_run": "gn",
             "iterations": len(times), "records_kept": n, "frames_kept": len(data.frame_ids),
             "records_per_iteration": n, "ms_per_iteration_wall": 1e3 * wall, "ms_per_iteration_cpu": 1e3 * cpu,
             "ms_per_iteration_cpu_min": 1e3 * min(c for _, c in times), "records_per_cpu_second": n / max(cpu, 1e-9),
