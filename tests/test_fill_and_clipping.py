@@ -110,24 +110,31 @@ def test_clipped_pixels_are_dropped_from_the_records_and_counted(synthetic_tiny_
     assert clipped == again == {i: counts_drop["clipped"]} and len(recs) == len(dropped)
 
 
-@pytest.mark.slow
-def test_reconstruct_reports_clipped_pixels_and_marks_filled_texels(synthetic_tiny_capture, tmp_path):
+def _short_capture(capture, tmp_path, per_polarization: int):
+    """A copy of CAPTURE (no ground truth) whose first `per_polarization` training frames of each
+    polarization stay training frames; the others become held-out."""
     import json
 
+    cap_dir = tmp_path / "capture"
+    shutil.copytree(capture, cap_dir, ignore=shutil.ignore_patterns("ground_truth"))
+    m = json.loads((cap_dir / "capture.json").read_text())
+    kept = {"cross": 0, "parallel": 0}
+    for f in m["frames"]:
+        if f.get("split", "train") == "train":
+            kept[f["polarization"]] += 1
+            if kept[f["polarization"]] > per_polarization:
+                f["split"] = "val"
+    (cap_dir / "capture.json").write_text(json.dumps(m))
+    return cap_dir
+
+
+@pytest.mark.slow
+def test_reconstruct_reports_clipped_pixels_and_marks_filled_texels(synthetic_tiny_capture, tmp_path):
     from polarface.config import make_config
     from polarface.jobs.reconstruct import reconstruct
     from polarface.rundir import FILLED_CODE
 
-    cap_dir = tmp_path / "capture"
-    shutil.copytree(synthetic_tiny_capture, cap_dir, ignore=shutil.ignore_patterns("ground_truth"))
-    m = json.loads((cap_dir / "capture.json").read_text())  # 3 training frames a polarization: some
-    kept = {"cross": 0, "parallel": 0}  # texels no level sees, to be filled
-    for f in m["frames"]:
-        if f.get("split", "train") == "train":
-            kept[f["polarization"]] += 1
-            if kept[f["polarization"]] > 3:
-                f["split"] = "val"
-    (cap_dir / "capture.json").write_text(json.dumps(m))
+    cap_dir = _short_capture(synthetic_tiny_capture, tmp_path, 3)  # some texels no level sees, to be filled
     cap = load_capture(cap_dir)
     frame = next(f for f in cap.frames if f.polarization == "cross" and f.split == "train")
     img = read_image(frame.file_path)
@@ -148,22 +155,12 @@ def test_reconstruct_reports_clipped_pixels_and_marks_filled_texels(synthetic_ti
 def test_a_very_short_capture_says_its_maps_are_mostly_filled(synthetic_tiny_capture, tmp_path):
     """Two training frames per polarization: most texels are seen too little; metrics.json, the log and
     the report say so, and coverage.png marks the filled texels."""
-    import json
 
     from polarface.config import make_config
     from polarface.jobs.reconstruct import reconstruct
     from polarface.report.page import write_report
 
-    cap_dir = tmp_path / "capture"
-    shutil.copytree(synthetic_tiny_capture, cap_dir, ignore=shutil.ignore_patterns("ground_truth"))
-    m = json.loads((cap_dir / "capture.json").read_text())
-    kept = {"cross": 0, "parallel": 0}
-    for f in m["frames"]:
-        if f.get("split", "train") == "train":
-            kept[f["polarization"]] += 1
-            if kept[f["polarization"]] > 2:
-                f["split"] = "val"
-    (cap_dir / "capture.json").write_text(json.dumps(m))
+    cap_dir = _short_capture(synthetic_tiny_capture, tmp_path, 2)
     cfg = make_config("smoke", resolution=128, max_iterations=10, min_iterations=10)
     metrics = reconstruct(cap_dir, tmp_path / "run", cfg, progress=False, report=False)
     assert metrics.evidence.filled_texels > 0
