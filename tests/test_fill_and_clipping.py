@@ -181,29 +181,3 @@ def test_a_full_capture_counts_its_views_and_does_not_warn(smoke_run):
     for p in m["phases"]:
         assert p["views"]["median_views"] >= 3, p["views"]  # 30+ training frames a step
         assert p["views"]["median_views"] <= p["frames"]
-
-
-def test_upsample_evidence_puts_a_coarse_texel_on_the_texels_it_covers():
-    from polarface.jobs.reconstruct import upsample_evidence
-
-    ev = np.arange(4, dtype=np.float32).reshape(2, 2)
-    up = upsample_evidence(ev, 8)
-    assert up.shape == (8, 8) and (up[:4, :4] == 0).all() and (up[4:, 4:] == 3).all() and (up[:4, 4:] == 1).all()
-    assert upsample_evidence(up, 8) is up
-
-
-@pytest.mark.slow
-def test_texels_seen_only_at_a_coarser_level_are_not_filled_over(synthetic_tiny_capture, tmp_path):
-    """Video frames only (their footprint exceeds a texel at 256², so the last level keeps almost no
-    records): the maps hold the coarser levels' answer and the fill leaves it (before, every texel was
-    'filled' from a blur of its chart and the normal map came out flat)."""
-    from polarface.config import make_config
-    from polarface.jobs.reconstruct import reconstruct
-
-    cfg = make_config("smoke", max_iterations=15, min_iterations=15, frame_kinds="video")
-    m = reconstruct(synthetic_tiny_capture, tmp_path / "run", cfg, progress=False, report=False)
-    last = [s.levels[-1].records for s in m.steps]
-    assert all(r < 0.1 * s.levels[0].records for r, s in zip(last, m.steps)), last
-    assert m.evidence.filled_texels < 0.5 * m.evidence.chart_texels, m.evidence
-    code = np.rint(read_image(tmp_path / "run" / "textures" / "coverage.png").pixels[..., 0] * 255)
-    assert (code == 64).sum() == m.evidence.filled_texels

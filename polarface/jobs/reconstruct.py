@@ -187,20 +187,13 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
             "level_state": {"iteration": ls.iteration, "history": ls.history, "optimizer": ls.optimizer,
                             "generator": ls.generator},
             "metrics": {"phases": [s.to_json() for s in steps], "records": {}}, "total_iterations": total_iters,
-            "evidence": evidence, "fill_evidence": fill_evidence, "step_fill_evidence": step_fill})
+            "evidence": evidence})
 
-    def as_array(x):
-        return x.numpy() if isinstance(x, torch.Tensor) else x
-
-    # evidence: per final texel, the sum of W at the last level, the minimum over the finished steps
-    # (coverage.png, evidence.exr). fill_evidence: the same with each step's maximum over its levels of
-    # the level's evidence upsampled to the final resolution (step_fill, the current step's so far): a
-    # texel seen only at a coarser level (video frames whose footprint exceeds a final texel) holds that
-    # level's answer, and the fill leaves it
-    evidence = fill_evidence = step_fill = None
+    evidence = None
     if state is not None:
-        evidence = as_array(state.get("evidence"))
-        fill_evidence, step_fill = as_array(state.get("fill_evidence")), as_array(state.get("step_fill_evidence"))
+        evidence = state.get("evidence")
+        if isinstance(evidence, torch.Tensor):
+            evidence = evidence.numpy()
     else:  # the run's state from the start: killed during ray casting, it resumes (records cached per frame)
         save(0, 0, lstate)
     for pi, phase in enumerate(phases):
@@ -262,13 +255,9 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
                          result.iterations, result.final_loss, "converged" if result.converged else "max iterations",
                          result.records, result.seconds)
                 lstate = LevelState()
-                ev = data.evidence.cpu().numpy()
-                up = upsample_evidence(ev, levels[-1])
-                step_fill = up if step_fill is None else np.maximum(step_fill, up)
                 if li == len(levels) - 1:
+                    ev = data.evidence.cpu().numpy()
                     evidence = ev if evidence is None else np.minimum(evidence, ev)
-                    fill_evidence = step_fill if fill_evidence is None else np.minimum(fill_evidence, step_fill)
-                    step_fill = None
                     steps[pi].views = views_summary(data.views)
                 del data
                 nxt = (pi, li + 1) if li + 1 < len(levels) else (pi + 1, 0)
@@ -277,7 +266,7 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
         start_level = 0
         del records
 
-    evidence_summary = _write_outputs(capture, out, cfg, variables, evidence, fill_evidence)
+    evidence_summary = _write_outputs(capture, out, cfg, variables, evidence)
     warns = [w for w in (views_warning(steps),) if w]
     for w in warns:
         log.warning("%s", w)
@@ -299,13 +288,6 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
 
 
 FEW_VIEWS_WARNING = 3  # warn when the median texel seen at all was seen from fewer frames than this
-
-
-def upsample_evidence(evidence: np.ndarray, resolution: int) -> np.ndarray:
-    """A level's (r, r) evidence on the final (R, R) texels: each coarse texel's sum on every one of the
-    (R/r)² texels it covers — the value there is backed by that much evidence at that level's scale."""
-    f = resolution // evidence.shape[0]
-    return evidence if f <= 1 else np.kron(evidence, np.ones((f, f), dtype=evidence.dtype))
 
 
 def views_summary(views: torch.Tensor | None) -> ViewsMetrics:
@@ -336,13 +318,11 @@ def views_warning(steps: list[StepMetrics]) -> str | None:
 
 
 def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVariables,
-                   evidence: np.ndarray, fill_evidence: np.ndarray | None = None) -> EvidenceMetrics:
+                   evidence: np.ndarray) -> EvidenceMetrics:
     """Textures (filled where evidence is thin, dilated past the UV charts), coverage, material, mesh.
     `evidence` is the per-texel sum of W at the final level (the minimum over the steps); coverage.png
     marks texels with at least cfg.coverage_min_evidence of it (255) and, with cfg.fill_unseen, the
-    texels that were filled from their chart (FILLED_CODE, `polarface.rundir`). The fill's trust comes
-    from `fill_evidence` (the evidence at the level that saw the texel best, `upsample_evidence`;
-    default `evidence`): a texel only a coarser level saw keeps that level's answer. Returns the
+    texels below it that were filled from their chart (FILLED_CODE, `polarface.rundir`). Returns the
     evidence summary for metrics.json: texels inside the charts, the share of them with enough
     evidence, their median evidence, texels filled."""
     tex = variables.textures().to_images()
@@ -353,10 +333,9 @@ def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVa
         inside = evidence[charts]
         summary.seen_share = float(np.mean(inside >= cfg.coverage_min_evidence))
         summary.median_evidence = float(np.median(inside))
-    fill_evidence = evidence if fill_evidence is None else fill_evidence
-    if cfg.fill_unseen and fill_evidence is not None and fill_evidence.shape == charts.shape:
+    if cfg.fill_unseen and evidence is not None and evidence.shape == charts.shape:
         n, labels = chart_labels(charts)
-        trust = np.clip(fill_evidence / max(cfg.coverage_min_evidence, 1e-12), 0.0, 1.0)
+        trust = np.clip(evidence / max(cfg.coverage_min_evidence, 1e-12), 0.0, 1.0)
         for k, v in tex.items():
             if v.shape[:2] == charts.shape:
                 tex[k], changed = fill_unseen(v, trust, labels, n)
