@@ -54,6 +54,10 @@ class LevelData:
         """The decoded records of the frames at positions `which` (from the cache, or decoded now)."""
         idx = torch.cat([torch.arange(int(s), int(s) + int(c), device=self.records.tri.device)
                          for s, c in zip(self.starts[which], self.counts[which])])
+        return self.decoded(idx, mesh, frames)
+
+    def decoded(self, idx: torch.Tensor, mesh: MeshTensors, frames: FrameTable) -> GBuffer:
+        """The decoded records at positions `idx` (from the cache, or decoded now)."""
         if self.gbuffer is not None:
             return self.gbuffer.select(idx)
         return decode(self.records.select(idx), mesh, frames)

@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterable
 import torch
 
 from polarface.config import FitConfig
-from polarface.geometry.gbuffer import FrameTable, GBuffer, MeshTensors, decode
+from polarface.geometry.gbuffer import FrameTable, GBuffer, MeshTensors
 from polarface.optim.fit import FitInterrupted, LevelData, LevelResult, LevelState
 from polarface.optim.losses import l1_toward_zero, total_variation
 from polarface.optim.params import FitVariables
@@ -56,8 +56,7 @@ LAMBDA0, LAMBDA_MIN, LAMBDA_MAX = 1e-3, 1e-6, 1e6
 # record has), so steps that keep being accepted undamped are lengthened by up to MAX_BOOST
 MAX_BOOST, BOOST_RATE = 3.0, 1.5
 CHUNK_RECORDS = 1 << 17  # records shaded and differentiated at once (memory ~ 2 kB a record)
-CHUNK_TEXELS = 1 << 17
-_DEBUG = __import__("os").environ.get("POLARFACE_GN_DEBUG") == "1"  # texels whose systems are solved at once
+CHUNK_TEXELS = 1 << 17  # texels whose systems are solved at once
 
 
 class Layout:
@@ -102,13 +101,8 @@ class NormalEquations:
 
 def _record_chunks(data: LevelData, mesh: MeshTensors, frames: FrameTable):
     n = len(data.records)
-    dev = data.records.tri.device
     for s in range(0, n, CHUNK_RECORDS):
-        idx = torch.arange(s, min(n, s + CHUNK_RECORDS), device=dev)
-        if data.gbuffer is not None:
-            yield data.gbuffer.select(idx)
-        else:
-            yield decode(data.records.select(idx), mesh, frames)
+        yield data.decoded(torch.arange(s, min(n, s + CHUNK_RECORDS), device=data.records.tri.device), mesh, frames)
 
 
 def _residual(variables: FitVariables, layout: Layout, gb: GBuffer, samples: dict, light_rgb: torch.Tensor,
@@ -274,7 +268,7 @@ def _add_ambient_regularizer(acc: torch.Tensor, layout: Layout, variables: FitVa
     grad[:, :, :-1] -= gx
     grad[:, 1:, :] += gy
     grad[:, :-1, :] -= gy
-    value = float(tv * (dx.abs().mean() + dy.abs().mean()) + l1 * ka.abs().mean())
+    value = float(tv * total_variation(ka) + l1 * l1_toward_zero(ka))
     curv = l1 / ka.numel() / ka.abs().clamp_min(AMBIENT_FLOOR)
     cx = 2.0 * tv / dx.numel() / dx.abs().clamp_min(AMBIENT_FLOOR)
     curv[:, :, 1:] += cx
@@ -433,9 +427,6 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
                 boost = 1.0
             else:
                 lam = min(lam * 4.0, LAMBDA_MAX)
-        if _DEBUG:
-            print(f"  it {state.iteration} trial {trial.loss:.6f} best {eq.loss:.6f} lam {lam:.1e} boost {boost}",
-                  flush=True)
         del trial
         floor = IRLS_FLOOR * eq.mean_abs
         state.history.append(eq.loss)

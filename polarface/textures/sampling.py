@@ -13,6 +13,8 @@ import torch.nn.functional as F
 from jaxtyping import Float
 from torch import Tensor
 
+from polarface.textures.splat import splat_bilinear
+
 
 def uv_to_grid(uv: Float[Tensor, "N 2"]) -> Float[Tensor, "1 1 N 2"]:
     """uv (N,2) -> grid_sample coordinates (1,1,N,2): x = 2u - 1, y = 1 - 2v (row 0 is v = 1)."""
@@ -84,7 +86,7 @@ class LookupAdjoint:
     def add(self, values: Float[Tensor, "N C"], uv: Float[Tensor, "N 2"], level: Float[Tensor, " N"] | None) -> None:
         r = self.r
         if level is None:
-            _bilinear_adjoint(self._level(0), values, uv, r)
+            splat_bilinear(self._level(0), values, uv, r)
             return
         n_levels = int(torch.ceil(level.max()).item()) + 1 if level.numel() else 1
         n_levels = min(n_levels, int(math.floor(math.log2(r))) + 1)
@@ -96,7 +98,7 @@ class LookupAdjoint:
             wk = (1.0 - (level - k).abs()).clamp_min(0.0)
             idx = torch.nonzero(wk > 0, as_tuple=True)[0]
             if idx.numel():
-                _bilinear_adjoint(self._level(k), values[idx] * wk[idx, None].to(values.dtype), uv[idx], r >> k)
+                splat_bilinear(self._level(k), values[idx] * wk[idx, None].to(values.dtype), uv[idx], r >> k)
 
     def total(self) -> Float[Tensor, "RR C"]:
         out = self._level(0) if len(self.levels) == 1 else None
@@ -116,21 +118,6 @@ def lookup_adjoint(values: Float[Tensor, "N C"], uv: Float[Tensor, "N 2"], resol
     acc = LookupAdjoint(resolution, values.shape[1], values.dtype, values.device)
     acc.add(values, uv, level)
     return acc.total()
-
-def _bilinear_adjoint(acc: Tensor, values: Tensor, uv: Tensor, r: int) -> None:
-    """Add each record's values onto its four bilinear taps of `acc` (R*R, C), border-clamped as
-    grid_sample's "border" padding with align_corners=False."""
-    x = uv[:, 0].to(values.dtype) * r - 0.5
-    y = (1.0 - uv[:, 1].to(values.dtype)) * r - 0.5
-    x0, y0 = torch.floor(x), torch.floor(y)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    x0, y0 = x0.long(), y0.long()
-    for dx, wx in ((0, 1.0 - fx), (1, fx)):
-        for dy, wy in ((0, 1.0 - fy), (1, fy)):
-            xi = (x0 + dx).clamp(0, r - 1)
-            yi = (y0 + dy).clamp(0, r - 1)
-            acc.index_add_(0, yi * r + xi, values * (wx * wy))  # (index_put_ accumulate: not deterministic on CPU)
-
 
 def _autograd_adjoint(values: Tensor, uv: Tensor, r: int, level: Tensor) -> Tensor:
     z = torch.zeros(values.shape[1], r, r, dtype=values.dtype, device=values.device, requires_grad=True)
