@@ -214,3 +214,12 @@ def test_convergence_rule():
     stall = [1.0] + [0.5] * (2 * w - 2) + [0.4999]
     assert gn.converged_gn(stall, cfg)
     assert not gn.converged_gn([1.0] + [0.5] * (w - 1) + [0.4999], cfg)  # too early in the level for the stall rule
+
+
+@pytest.mark.parametrize("bad", ["-0.1", "nan", "inf", "much"])
+def test_evidence_prior_must_be_a_finite_nonnegative_number(bad, capsys):
+    from polarface.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["reconstruct", "cap", "--out", "run", "--solver", "gn", "--evidence-prior", bad])
+    assert e.value.code == 2 and "--evidence-prior" in capsys.readouterr().err

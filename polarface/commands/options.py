@@ -73,3 +73,14 @@ def count_arg(text: str) -> int:
     if v < 0:
         raise argparse.ArgumentTypeError(f"expected 0 or more, got {v}")
     return v
+
+
+def nonnegative_float(text: str) -> float:
+    """A weight, a length of time, ...: a finite number, 0 or more."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v >= 0.0 and v != float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number, 0 or more, got {text!r}")
+    return v

@@ -13,6 +13,7 @@ from polarface.commands.options import (
     add_verbosity,
     console_logging,
     count_arg,
+    nonnegative_float,
     resolution_arg,
     show_progress,
 )
@@ -148,7 +149,7 @@ def add_parser(subparsers) -> None:
     s.add_argument("--solver", choices=("adam", "gn"), default="adam",
                    help="adam: the paper's Adam on 4-frame batches; gn: damped Gauss-Newton on full passes over each "
                         "level's records with an evidence prior (docs/reconstruction.md, \"Solvers\") (default: adam)")
-    s.add_argument("--evidence-prior", type=float, default=None, metavar="W",
+    s.add_argument("--evidence-prior", type=nonnegative_float, default=None, metavar="W",
                    help="--solver gn: weight of the prior that holds thinly seen texels near the coarser level's "
                         "value, relative to the median texel's curvature; 0 fits the paper's loss alone (default: 0.01)")
     s.add_argument("--fit-exposure", choices=("off", "gain", "gain_wb"), default="off",
