@@ -6,6 +6,11 @@ iteration and then writes a checkpoint), the stop waits for it; anywhere else it
 at once (every file the tool writes is written atomically, so stopping anywhere is as safe as a
 SIGKILL, and the last checkpoint stays valid). A second signal while a stop is pending raises at once.
 Outside the main thread nothing is installed (`requested` stays None).
+
+A handler that raises while C code is calling back into Python (e.g. `os.fspath` running a path's
+`__fspath__`) can reach the caller wrapped: CPython then raises `SystemError("... returned a result with
+an exception set")` with the `StopRequested` as its cause. `stop_in_chain` finds it in such a chain, so
+that callers treat the wrapped stop as the stop it is.
 """
 
 from __future__ import annotations
@@ -26,6 +31,17 @@ class StopRequested(Exception):
     def exit_code(self) -> int:
         """The conventional exit status of a process ended by this signal (128 + signal number)."""
         return 128 + int(self.signum)
+
+
+def stop_in_chain(exc: BaseException | None) -> StopRequested | None:
+    """The `StopRequested` that `exc` is or was raised from (its `__cause__` / `__context__` chain), else None."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, StopRequested):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
 
 
 class Stopper:

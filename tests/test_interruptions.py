@@ -184,6 +184,51 @@ def test_sigterm_during_ray_casting(synthetic_tiny_capture, reference, tmp_path)
     assert_same_textures(ref, out)
 
 
+def test_a_stop_that_c_code_wrapped_is_still_a_clean_stop(synthetic_tiny_capture, inprocess_reference, tmp_path,
+                                                          monkeypatch):
+    """A SIGTERM handled while C code calls back into Python (os.fspath running Path.__fspath__, as in a CI
+    run) reaches the job as SystemError("... returned a result with an exception set") caused by the
+    StopRequested: it must end as the stop (exit 143, how to resume), and the resume must finish."""
+    from polarface.jobs import reconstruct as job
+    from polarface.stop_signals import StopRequested
+
+    real = job.build_capture_records
+
+    def stopped_inside(*a, **kw):
+        real(*a, **kw)  # the records are cast and cached; the signal lands as the call returns
+        try:
+            raise StopRequested(signal.SIGTERM)
+        except StopRequested as e:
+            raise SystemError("<built-in function fspath> returned a result with an exception set") from e
+    monkeypatch.setattr(job, "build_capture_records", stopped_inside)
+    out = tmp_path / "run"
+    with pytest.raises(StopRequested) as e:
+        reconstruct(synthetic_tiny_capture, out, _cfg(), progress=False)
+    assert e.value.exit_code == 143 and "--resume" in str(e.value) and str(out) in str(e.value)
+    monkeypatch.setattr(job, "build_capture_records", real)
+    reconstruct(synthetic_tiny_capture, out, _cfg(), resume=True, progress=False)
+    assert_same_textures(inprocess_reference, out)
+
+
+def test_stop_in_chain_finds_the_stop_behind_wrappers():
+    from polarface.stop_signals import StopRequested, stop_in_chain
+
+    stop = StopRequested(signal.SIGINT)
+    try:
+        try:
+            raise stop
+        except StopRequested:
+            raise RuntimeError("wrapped") from None  # __cause__ None, __context__ kept: still found
+    except RuntimeError as e:
+        wrapped_by_context = e
+    assert stop_in_chain(wrapped_by_context) is stop
+    assert stop_in_chain(SystemError("x")) is None and stop_in_chain(None) is None
+    loop = ValueError("a")
+    loop.__context__ = ValueError("b")
+    loop.__context__.__context__ = loop  # a cycle ends the walk
+    assert stop_in_chain(loop) is None
+
+
 # ------------------------------------------------------------------------------ full disk, no permission
 
 

@@ -178,7 +178,7 @@ def run_capture(spec: RunSpec, owner_gone=None) -> dict:
     with `status` "done" | "failed" | "stopped" and, if not done, `reason` (one line) and `error`
     ("input" for bad input, "busy", "error"). `owner_gone(host, pid)`: whether a lock owner on
     another host is dead (the Ray side asks that host). Importable and callable without Ray."""
-    from polarface.stop_signals import StopRequested
+    from polarface.stop_signals import stop_in_chain
 
     t0 = time.perf_counter()
     state_dir, run_dir = Path(spec.state_dir), Path(spec.run_dir)
@@ -196,9 +196,6 @@ def run_capture(spec: RunSpec, owner_gone=None) -> dict:
             result.update(_run(spec, run_dir, status))
         result.update(status="done", seconds=time.perf_counter() - t0)
         status.set("done", state="done")
-    except StopRequested as e:
-        result.update(status="stopped", reason=str(e).splitlines()[0], error="stopped")
-        _final(status, "stopped", result["reason"])
     except RunDirBusy as e:
         result.update(status="failed", reason=str(e), error="busy")
         # the status file belongs to the live owner: leave it
@@ -208,11 +205,15 @@ def run_capture(spec: RunSpec, owner_gone=None) -> dict:
     except Exception as e:  # noqa: BLE001 - one line back to the driver, the trace in the run's log
         from polarface.failures import append_trace, explain
 
-        f = explain(e, spec.device)
-        if run_dir.is_dir():
-            f.log = append_trace(run_dir / "reconstruct.log", e)
-        result.update(status="failed", reason=f.line(), error="error")
-        _final(status, "failed", result["reason"])
+        if (stop := stop_in_chain(e)) is not None:  # SIGTERM/SIGINT, also when C code wrapped it (stop_signals)
+            result.update(status="stopped", reason=str(stop).splitlines()[0], error="stopped")
+            _final(status, "stopped", result["reason"])
+        else:
+            f = explain(e, spec.device)
+            if run_dir.is_dir():
+                f.log = append_trace(run_dir / "reconstruct.log", e)
+            result.update(status="failed", reason=f.line(), error="error")
+            _final(status, "failed", result["reason"])
     result["seconds"] = time.perf_counter() - t0
     return result
 

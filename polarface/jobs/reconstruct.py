@@ -37,7 +37,7 @@ from polarface.rundir import (
     write_textures,
 )
 from polarface.shading.light import light_rgb
-from polarface.stop_signals import Stopper, StopRequested, stop_on_signals
+from polarface.stop_signals import Stopper, StopRequested, stop_in_chain, stop_on_signals
 from polarface.textures.charts import chart_mask, dilate_texture
 from polarface.textures.fill import chart_labels, fill_unseen
 from polarface.textures.resize import normalize_normal_image
@@ -139,13 +139,16 @@ def reconstruct(capture_path, out, cfg: FitConfig, *, resume: bool = False, prog
             finally:
                 log.removeHandler(handler)
                 handler.close()
-    except StopRequested as e:
-        raise StopRequested(e.signum, f"{out}: {e}; the checkpoint {out / CHECKPOINT} is saved: continue with "
-                            f"the same command plus --resume") from None
-    except OSError as e:
-        where = e.filename or out
-        raise OutputError(where, f"{e.strerror or e}; the last checkpoint ({out / CHECKPOINT}) "
-                          "is kept: free space or fix permissions, then run the same command with --resume") from None
+    except Exception as e:
+        stop = stop_in_chain(e)  # the stop itself, or one that C code wrapped (a SystemError, see stop_signals)
+        if stop is not None:
+            raise StopRequested(stop.signum, f"{out}: {stop}; the checkpoint {out / CHECKPOINT} is saved: continue "
+                                f"with the same command plus --resume") from None
+        if isinstance(e, OSError):
+            where = e.filename or out
+            raise OutputError(where, f"{e.strerror or e}; the last checkpoint ({out / CHECKPOINT}) is kept: free "
+                              "space or fix permissions, then run the same command with --resume") from None
+        raise
 
 
 def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None, progress: bool,
