@@ -37,11 +37,18 @@ REPO = Path(__file__).resolve().parents[1]
 HEAD_DATA = REPO.parent / "shared" / "data" / "lee-perry-smith-head"
 HEAD_CREDIT = "Infinite, 3D Head Scan by Lee Perry-Smith, Infinite-Realities, CC BY 3.0"
 SCENES = ("synthetic-clean", "synthetic-noisy", "lee-perry-smith", "synthetic-jitter", "synthetic-clipped",
-          "lee-perry-smith-exact")
+          "lee-perry-smith-exact", "lee-perry-smith-lambert", "lee-perry-smith-skin", "lee-perry-smith-short")
 # lee-perry-smith-exact: the head scan with few, small frames (HEAD_PRESETS["few"]: 8 photos + 16 video
 # frames per polarization) rendered by eqs. (1)-(5) exactly — no noise, 16-bit PNGs: the data allow a
-# near-exact answer, so what the fit gets wrong there is the optimizer's (issue 10, finding 1)
-HEAD_SCENES = {"lee-perry-smith": ("small", True, 8), "lee-perry-smith-exact": ("few", False, 16)}  # preset, noise, bits
+# near-exact answer, so what the fit gets wrong there is the optimizer's (issue 10, finding 1).
+# lee-perry-smith-lambert / -skin: the same frames rendered by a world that is not the paper's model
+# (benchmarks/world.py: Lambertian or Fresnel-transmission diffuse, GGX/Smith specular, constant ambient),
+# with sensor noise and 8-bit PNGs (issue 10, finding 2). lee-perry-smith-short: a very short capture
+# (6 photos per polarization, no video; 1-2 views per texel), the paper's model, noise, 8-bit (finding 3).
+HEAD_SCENES = {"lee-perry-smith": ("small", True, 8, None), "lee-perry-smith-exact": ("few", False, 16, None),
+               "lee-perry-smith-lambert": ("few", True, 8, "lambert-ggx"),
+               "lee-perry-smith-skin": ("few", True, 8, "skin-ggx"),
+               "lee-perry-smith-short": ("short", True, 8, None)}  # preset, noise, bits, world (None: the model)
 # synthetic-clipped: synthetic-clean overexposed by OVEREXPOSE (every frame, its `exposure` raised to
 # match, so the model is right and only the clipping is new): the brightest skin and the highlights
 # clip at the top code value, as in a phone capture whose exposure was set too high (issue 10)
@@ -72,6 +79,7 @@ HEAD_PRESETS = {
     "small": HeadPreset("small", 12, 36, (640, 360), (320, 180), 3, 1),
     "large": HeadPreset("large", 24, 96, (1280, 720), (640, 360), 3, 2),
     "few": HeadPreset("few", 8, 16, (640, 360), (320, 180), 3, 1),
+    "short": HeadPreset("short", 6, 0, (640, 360), (320, 180), 3, 1),
 }
 
 
@@ -104,8 +112,16 @@ def phone_flash_attenuation(width: int = 64, height: int = 36) -> np.ndarray:
 
 
 def write_head_capture(out: str | Path, preset: str | HeadPreset = "small", *, data: Path = HEAD_DATA, seed: int = 0,
-                       noise: bool = True, bits: int = 8, progress: bool = True) -> Path:
-    """Write the real-head capture (module docstring) to OUT and its ground truth to OUT/ground_truth/."""
+                       noise: bool = True, bits: int = 8, world: str | None = None, progress: bool = True) -> Path:
+    """Write the real-head capture (module docstring) to OUT and its ground truth to OUT/ground_truth/;
+    `world`: render by `benchmarks.world.World(world)` instead of the paper's model."""
+    from polarface.render.renderer import render
+
+    shader = render
+    if world is not None:
+        from benchmarks.world import World
+
+        shader = World(world).render
     p = HEAD_PRESETS[preset] if isinstance(preset, str) else preset
     if not head_available(data):
         raise FileNotFoundError(f"the Lee Perry-Smith head scan is not at {data}")
@@ -114,7 +130,7 @@ def write_head_capture(out: str | Path, preset: str | HeadPreset = "small", *, d
         out, build_mesh(load_head_mesh(data)), head_textures(data),
         lambda: synth.shot_list(p, rng, photo_pitches=(-12.0, 8.0)), rng, photo_size=p.photo_size,
         video_size=p.video_size, attenuation=phone_flash_attenuation(), flash_offset=p.flash_offset_m,
-        noise=noise, bits=bits, image_format="png", progress=progress)
+        noise=noise, bits=bits, image_format="png", progress=progress, shader=shader)
     (out / "ground_truth" / "CREDIT.txt").write_text(
         HEAD_CREDIT + " (licensed under a Creative Commons Attribution 3.0 Unported License; based on a work at "
         "www.triplegangers.com). Textures and mesh derived from shared/data/lee-perry-smith-head.\n")
@@ -129,7 +145,7 @@ def _generator_fingerprint() -> str:
     import polarface.jobs.synth as pkg
 
     h = hashlib.sha1()
-    for f in sorted(Path(pkg.__file__).parent.glob("*.py")) + [Path(__file__)]:
+    for f in sorted(Path(pkg.__file__).parent.glob("*.py")) + [Path(__file__), Path(__file__).with_name("world.py")]:
         h.update(f.read_bytes())
     return h.hexdigest()[:16]
 
@@ -144,10 +160,11 @@ def scene_parameters(name: str, *, synth_preset: str = "tiny", head_preset: str 
         return {"scene": name, "synth_preset": asdict(synth.PRESETS[synth_preset]), "noise": noisy,
                 "bits": 8 if noisy else 16, "seed": seed + int(noisy), "code": code, **extra}
     if name in HEAD_SCENES:
-        preset, noise, bits = HEAD_SCENES[name]
+        preset, noise, bits, world = HEAD_SCENES[name]
         preset = head_preset if name == "lee-perry-smith" else preset
+        extra = {"world": world} if world else {}
         return {"scene": name, "head_preset": asdict(HEAD_PRESETS[preset]), "noise": noise, "bits": bits,
-                "seed": seed, "data": str(HEAD_DATA), "code": code}
+                "seed": seed, "data": str(HEAD_DATA), "code": code, **extra}
     raise ValueError(f"unknown scene {name!r}; choose one of {', '.join(SCENES)}")
 
 
@@ -158,7 +175,7 @@ def write_scene(name: str, out: str | Path, *, synth_preset: str = "tiny", head_
     out = Path(out)
     if name in HEAD_SCENES:
         write_head_capture(out, params["head_preset"]["name"], seed=params["seed"], noise=params["noise"],
-                           bits=params["bits"], progress=progress)
+                           bits=params["bits"], world=params.get("world"), progress=progress)
     else:
         write_synthetic_capture(out, synth_preset, seed=params["seed"], noise=params["noise"], bits=params["bits"],
                                 progress=progress)

@@ -77,6 +77,13 @@ SUITES = {
                          "polarization); the paper's Adam schedule (smoke / fast preset, its convergence rule) vs "
                          "--solver gn, with and without the evidence prior; the baselines (flat normals)",
                          only={"gn_no_prior": ("synthetic-clean",)}),
+    "mismatch": Suite("mismatch", ("lee-perry-smith-lambert", "lee-perry-smith-skin", "lee-perry-smith-short"),
+                      ("full", "gn") + BASELINES, "tiny", "small",
+                      "issue 10's findings 2 and 3: the head scan with few frames rendered by worlds that are not "
+                      "the paper's model (benchmarks/world.py: Lambertian or Fresnel-transmission diffuse, GGX "
+                      "specular, constant ambient; sensor noise, 8-bit), and a very short capture (6 photos per "
+                      "polarization, no video) in the paper's model; the Adam schedule (`fast`) vs --solver gn, "
+                      "beside the baselines (delit albedo, flat normals)"),
     "calibration": Suite("calibration", ("synthetic-clean", "synthetic-jitter"),
                          ("full", "no_attenuation", "calibrated_attenuation", "fit_exposure_wb"), "tiny", "small",
                          "tiny synthetic capture (quick-suite schedule): M recovered by `calibrate flash` vs the true "

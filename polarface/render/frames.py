@@ -71,8 +71,11 @@ class FrameRender:
 
 
 def render_frame(scene: Scene, frame: Frame, *, light_intensity: float, light_color: np.ndarray,
-                 filtering: str = "trilinear", chunk: int = 1 << 20, use_attenuation: bool = True) -> FrameRender:
-    """Render one frame (its camera, polarization, exposure, attenuation and light position)."""
+                 filtering: str = "trilinear", chunk: int = 1 << 20, use_attenuation: bool = True,
+                 shader=render) -> FrameRender:
+    """Render one frame (its camera, polarization, exposure, attenuation and light position). `shader`:
+    `polarface.render.renderer.render` (the model), or a function of the same signature that shades the
+    records otherwise (the benchmark's mismatch worlds, `benchmarks/world.py`)."""
     cam = frame.camera
     w, h = cam.intrinsics.width, cam.intrinsics.height
     atten = load_attenuation(frame) if use_attenuation else None
@@ -95,6 +98,6 @@ def render_frame(scene: Scene, frame: Frame, *, light_intensity: float, light_co
                 occ = shadowed(scene.caster, gb.position.double().cpu().numpy(), gb.normal.double().cpu().numpy(),
                                frame.light_position)
                 vis = torch.as_tensor(~occ, device=dev)
-            out = render(scene.textures, gb, scene.material, lighting, filtering=filtering, visibility=vis)
+            out = shader(scene.textures, gb, scene.material, lighting, filtering=filtering, visibility=vis)
         image[part["pixel"]] = out.value.float().cpu().numpy()
     return FrameRender(image.reshape(h, w, 3), mask.reshape(h, w))

@@ -24,6 +24,7 @@ from polarface.jobs.synth.skin import skin_textures
 from polarface.jobs.synth.trajectory import Shot, sweep
 from polarface.progress import progress as progress_bar
 from polarface.render.frames import render_frame, scene_from_run
+from polarface.render.renderer import render
 from polarface.rundir import (
     MaterialFile,
     read_run_dir,
@@ -127,11 +128,12 @@ def write_synthetic_capture(out: str | Path, preset: str | SynthPreset = "tiny",
 def write_rendered_capture(out: str | Path, mesh: Mesh, textures: dict[str, np.ndarray], make_shots, rng, *,
                            photo_size: tuple[int, int], video_size: tuple[int, int], attenuation: np.ndarray,
                            flash_offset: tuple[float, float, float] | None = None, noise: bool = False,
-                           bits: int = 16, image_format: str = "png", progress: bool = True) -> Path:
+                           bits: int = 16, image_format: str = "png", progress: bool = True,
+                           shader=render) -> Path:
     """Write a capture of `mesh` (metres) wearing ground-truth `textures` (row 0 = v = 1) to OUT: the
     ground-truth run directory (OUT/ground_truth/, material GT_MATERIAL), mesh.obj, the flash
     attenuation map, capture.json with the frames of `make_shots()` (see `frame_entries`) and every
-    image rendered by `render_capture_images`. Returns OUT."""
+    image rendered by `render_capture_images` (with `shader`, see `render_frame`). Returns OUT."""
     out = Path(out)
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "masks").mkdir(exist_ok=True)
@@ -156,7 +158,8 @@ def write_rendered_capture(out: str | Path, mesh: Mesh, textures: dict[str, np.n
         "color_correction": COLOR_CORRECTION.tolist(), "camera_model": "OPENCV",
         "light": light, "frames": frames,
     }
-    render_capture_images(out, manifest, rng, noise=noise, bits=bits, image_format=image_format, progress=progress)
+    render_capture_images(out, manifest, rng, noise=noise, bits=bits, image_format=image_format, progress=progress,
+                          shader=shader)
     return out
 
 
@@ -185,7 +188,7 @@ def _encode(linear: np.ndarray) -> np.ndarray:
 
 
 def render_capture_images(out: Path, manifest: dict, rng, *, noise: bool, bits: int, image_format: str,
-                          progress: bool) -> None:
+                          progress: bool, shader=render) -> None:
     """Render every frame of `manifest` from OUT/ground_truth and write its image (and mask) under OUT;
     sets each frame's `exposure` and writes OUT/capture.json."""
     # Render with exposure 1, then expose each frame so that its brightest encoded value sits at 0.9
@@ -201,7 +204,7 @@ def render_capture_images(out: Path, manifest: dict, rng, *, noise: bool, bits: 
     for fr_d, frame in progress_bar(list(zip(manifest["frames"], loaded.frames)), desc="rendering synthetic frames",
                                     unit="frame", enabled=progress):
         r = render_frame(scene, frame, light_intensity=run.material.light_intensity,
-                         light_color=np.ones(3))
+                         light_color=np.ones(3), shader=shader)
         img = r.image
         peak = float(_encode(img).max()) if r.mask.any() else 1.0
         e = float(min(1.0, 0.9 / max(peak, 1e-6)))
