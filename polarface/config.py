@@ -58,6 +58,9 @@ class FitConfig:
     # Per-frame exposure (and white balance) for phones that cannot lock them: "off" (the paper), "gain"
     # (one linear gain per training frame) or "gain_wb" (one per frame and channel); mean 1 per step.
     fit_exposure: str = "off"
+    # Fit the diffuse angular fall-off: β in f_d = (1 − β)·eq. (4) + β·k_d/π, one global trained with the
+    # diffuse maps (issue 10: a world whose diffuse is not eq. (4)'s); False keeps the paper's β = 0
+    fit_diffuse_falloff: bool = False
     # Ablations (the paper's Figs. 8-10): all True/False/"all" = the full method.
     use_attenuation: bool = True  # False: M = 1
     use_fresnel: bool = True  # False: no Fresnel factors in any term

@@ -37,6 +37,7 @@ class MaterialFile:
     light_intensity: float = 10.0
     scene_scale: float = 1.0
     texture_resolution: int = 0
+    diffuse_lambert_blend: float = 0.0  # β: f_d = (1 − β)·eq. (4) + β·k_d/π (0: the paper's diffuse)
     format: str = field(default=MATERIAL_FORMAT)
 
     def to_json(self) -> dict:
@@ -52,13 +53,15 @@ def read_material(path: Path) -> MaterialFile:
         raise InputError(path, f"format is {d.get('format')!r}", key="format", expected=repr(MATERIAL_FORMAT))
     default = MaterialFile()
     out = {}
-    for key in ("roughness_blend", "f0", "light_intensity", "scene_scale", "texture_resolution"):
+    for key in ("roughness_blend", "f0", "light_intensity", "scene_scale", "texture_resolution",
+                "diffuse_lambert_blend"):
         v = d.get(key, getattr(default, key))
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise InputError(path, f"{v!r} is not a finite number", key=key, expected="a number")
         out[key] = v
-    if not 0.0 <= out["roughness_blend"] <= 1.0:
-        raise InputError(path, f"{out['roughness_blend']} is outside [0, 1]", key="roughness_blend")
+    for key in ("roughness_blend", "diffuse_lambert_blend"):
+        if not 0.0 <= out[key] <= 1.0:
+            raise InputError(path, f"{out[key]} is outside [0, 1]", key=key)
     if out["scene_scale"] <= 0 or out["light_intensity"] <= 0:
         raise InputError(path, "must be > 0", key="scene_scale" if out["scene_scale"] <= 0 else "light_intensity")
     for key, n in (("lobe_exponents", 2), ("diffuse_scale_parallel", 3)):

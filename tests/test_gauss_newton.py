@@ -45,29 +45,38 @@ def test_lookup_adjoint_is_the_lookups_transpose(resolution, top_level):
         assert torch.allclose(acc.total(), adj, rtol=0, atol=1e-12)
 
 
+# "-falloff": --fit-diffuse-falloff, β = 0.35 (trained in the diffuse step, fixed in the specular one)
+STEPS = ["diffuse", "specular", "diffuse-falloff", "specular-falloff"]
+
+
 def _problem(step: str, seed: int = 0):
+    falloff = step.endswith("-falloff")
+    step = step.removesuffix("-falloff")
     gen = torch.Generator().manual_seed(seed)
     res = 16
     gb = random_gbuffer(4000, gen, colocated=False, footprint_range=(-7.0, -3.5))
     if step == "specular":
         gb.parallel[:] = True
-    cfg = make_config("smoke", solver="gn", resolution=res)
+    cfg = make_config("smoke", solver="gn", resolution=res, fit_diffuse_falloff=falloff)
     phase = {p.name: p for p in phases_for(cfg)}[step]
+    assert ("diffuse_lambert_blend" in phase.trainable) == (falloff and step == "diffuse")
     maps = random_maps(res, gen)
     v = FitVariables({**maps, "roughness_blend": torch.tensor(0.3, dtype=DT),
-                      "diffuse_scale_parallel": torch.tensor([0.9, 1.0, 1.1], dtype=DT)})
+                      "diffuse_scale_parallel": torch.tensor([0.9, 1.0, 1.1], dtype=DT),
+                      "diffuse_lambert_blend": torch.tensor(0.35 if falloff else 0.0, dtype=DT)})
     light = torch.tensor([3.0, 2.5, 2.0], dtype=DT)
     return cfg, phase, v, gb, light, res
 
 
 def _data_loss(v: FitVariables, gb, light, cfg, res):
-    mat = Material(v.tensors["roughness_blend"], cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel)
+    mat = Material(v.tensors["roughness_blend"], cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel,
+                   v.tensors["diffuse_lambert_blend"])
     out = render(v.textures(), gb, mat, Lighting(light, v.tensors["diffuse_scale_parallel"]), filtering=cfg.filtering)
     w = observation_weight(gb.normal, gb.w_o, gb.log2_footprint, res, cfg.coarse_to_fine)
     return (w * (out.value - gb.target)).abs().mean()
 
 
-@pytest.mark.parametrize("step", ["diffuse", "specular"])
+@pytest.mark.parametrize("step", STEPS)
 def test_normal_equations_gradient_is_the_losses(step):
     """With a vanishing IRLS floor, g of the normal equations is the gradient of the level's L1 loss
     (plus the ambient regularizers in the diffuse step) for every trained map and global; the loss is
@@ -139,19 +148,22 @@ def test_texel_bound_majorizes_the_gauss_newton_model(step):
     assert max(r for s, r in ratios if s) < 3.0, ratios
 
 
-@pytest.mark.parametrize("step", ["diffuse", "specular"])
+@pytest.mark.parametrize("step", STEPS)
 def test_damped_step_lowers_the_loss(step):
     """From a perturbed truth (targets rendered from the maps), one solved step with modest damping lowers
     the level's loss, and a few accepted steps lower it by more than half."""
     cfg, phase, v, gb, light, res = _problem(step, seed=7)
     with torch.no_grad():
-        mat = Material(v.tensors["roughness_blend"], cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel)
+        mat = Material(v.tensors["roughness_blend"], cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel,
+                       v.tensors["diffuse_lambert_blend"])
         gb.target.copy_(render(v.textures(), gb, mat, Lighting(light, v.tensors["diffuse_scale_parallel"])).value)
     layout = gn.Layout(phase.trainable)
     gen = torch.Generator().manual_seed(8)
     for k in layout.maps:
         v.tensors[k] = v.tensors[k] * (1 + 0.15 * torch.randn(v.tensors[k].shape, generator=gen, dtype=DT))
     v.tensors["roughness_blend"] = torch.tensor(0.5, dtype=DT)
+    if "diffuse_lambert_blend" in layout.globals:
+        v.tensors["diffuse_lambert_blend"] = torch.tensor(0.6, dtype=DT)  # the truth is 0.35
     v.project()
     cover = torch.ones(res, res, dtype=torch.bool)
     chunks = lambda: [gb]  # noqa: E731

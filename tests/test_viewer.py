@@ -85,6 +85,26 @@ def test_viewer_matches_polarface_render_colocated(synthetic_tiny_capture, tmp_p
 
 @needs_chromium
 @pytest.mark.slow
+def test_viewer_uses_the_fitted_diffuse_falloff(synthetic_tiny_capture, tmp_path):
+    """A run whose material.json has β = 1 (`--fit-diffuse-falloff`, a Lambertian diffuse): the viewer's
+    cross-polarized image still matches `polarface render`, which differs from the β = 0 one."""
+    import shutil
+
+    run_dir = tmp_path / "beta1"
+    shutil.copytree(synthetic_tiny_capture / "ground_truth", run_dir)
+    m = json.loads((run_dir / "material.json").read_text())
+    m["diffuse_lambert_blend"] = 1.0
+    (run_dir / "material.json").write_text(json.dumps(m))
+    shot, ref, _, inner, _ = _compare(run_dir, tmp_path / "cmp", polarization="cross")
+    value = psnr(shot, ref, inner)
+    print(f"viewer vs render, beta = 1, cross-polarized: masked PSNR {value:.2f} dB")
+    assert value > 38.0
+    _, ref0, _, _, _ = _compare(synthetic_tiny_capture / "ground_truth", tmp_path / "cmp0", polarization="cross")
+    assert psnr(ref0, ref, inner) < 35.0  # β is not a no-op: the two renders differ well beyond the tolerance
+
+
+@needs_chromium
+@pytest.mark.slow
 def test_viewer_terms_cross_polarized_and_moved_light(synthetic_tiny_capture, tmp_path):
     run_dir = synthetic_tiny_capture / "ground_truth"
     shot, ref, _, inner, _ = _compare(run_dir, tmp_path / "cross", polarization="cross")

@@ -47,6 +47,8 @@ def run(a) -> None:
     overrides = {"seed": a.seed, "backend": a.backend, "fit_exposure": a.fit_exposure, "solver": a.solver}
     if a.evidence_prior is not None:
         overrides["evidence_prior"] = a.evidence_prior
+    if a.fit_diffuse_falloff:
+        overrides["fit_diffuse_falloff"] = True
     if a.solver == "gn" and a.fit_exposure != "off":
         raise InputError(a.capture, "--solver gn cannot fit per-frame exposure yet", key="--fit-exposure",
                          expected="--fit-exposure off with --solver gn, or --solver adam")
@@ -156,6 +158,10 @@ def add_parser(subparsers) -> None:
                    help="fit one exposure gain per training frame (gain_wb: one per frame and RGB channel, white "
                         "balance), mean fixed to 1 per step, for phones that cannot lock exposure / white balance; "
                         "uses the reference backend (default: off, as in the paper)")
+    s.add_argument("--fit-diffuse-falloff", action="store_true",
+                   help="fit the diffuse angular fall-off from the data: one global β in f_d = (1 - β)·eq. (4) + "
+                        "β·k_d/π, trained with the diffuse maps, written to material.json (docs/reconstruction.md); "
+                        "uses the reference backend (default: off, β = 0 as in the paper)")
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from RUN_DIR/checkpoints/latest.pt (same options) (default: off)")
     s.add_argument("--checkpoint-minutes", type=float, default=None, metavar="MIN",

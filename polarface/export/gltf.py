@@ -61,7 +61,8 @@ def _material(asset: ExportAsset, textures: dict[str, int]) -> g.Material:
     else:
         spec = {"specularFactor": 1.0, "specularColorFactor": [asset.specular_scale] * 3,
                 "specularColorTexture": {"index": textures["specular_color"]}}
-    extras = {"roughness_blend": asset.run.material.roughness_blend, "ggx_alpha": fit.ggx_alpha,
+    extras = {"roughness_blend": asset.run.material.roughness_blend,
+              "diffuse_lambert_blend": asset.run.material.diffuse_lambert_blend, "ggx_alpha": fit.ggx_alpha,
               "fit_relative_l2_error": fit.relative_l2_error, "specular_gain_scale": asset.specular_scale}
     if "sss_albedo" in textures:
         extras["sss_albedo_texture"] = textures["sss_albedo"]  # single-scattering albedo, Chiang et al. 2016

@@ -356,7 +356,8 @@ def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVa
         roughness_blend=float(variables.tensors["roughness_blend"].detach()), lobe_exponents=tuple(cfg.lobe_exponents),
         lobes_normalized=cfg.lobes_normalized, f0=cfg.f0,
         diffuse_scale_parallel=tuple(float(x) for x in variables.tensors["diffuse_scale_parallel"].detach()),
-        light_intensity=m.light_intensity(), scene_scale=m.scene_scale, texture_resolution=cfg.resolution))
+        light_intensity=m.light_intensity(), scene_scale=m.scene_scale, texture_resolution=cfg.resolution,
+        diffuse_lambert_blend=float(variables.lambert_blend())))
     write_mesh(out, capture.mesh, m.scene_scale)
     summary.filled_texels = int(filled.sum()) if filled is not None else 0
     return summary

@@ -46,7 +46,7 @@ from polarface.shading.brdf import Material
 from polarface.textures.sampling import LookupAdjoint, mip_level
 from polarface.textures.texture_set import TEXTURE_CHANNELS, TEXTURE_NAMES
 
-GLOBAL_CHANNELS = {"roughness_blend": 1, "diffuse_scale_parallel": 3}
+GLOBAL_CHANNELS = {"roughness_blend": 1, "diffuse_scale_parallel": 3, "diffuse_lambert_blend": 1}
 IRLS_FLOOR = 0.05  # δ of the IRLS weights, as a fraction of the mean |residual| of the previous pass
 AMBIENT_FLOOR = 1e-3  # the same floor for the ambient regularizers' |k_a| and |Δk_a| (below it they act
 # as a quadratic: with a smaller floor, IRLS pins k_a = 0 where it starts)
@@ -125,7 +125,13 @@ def _residual(variables: FitVariables, layout: Layout, gb: GBuffer, samples: dic
     if with_leaves and "diffuse_scale_parallel" in layout.globals:
         s_par = s_par.reshape(1, 3).expand(n, 3).clone().requires_grad_(True)
         leaves.append(s_par)
-    material = Material(alpha, cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel)
+    beta = variables.lambert_blend()
+    if with_leaves and "diffuse_lambert_blend" in layout.globals:
+        beta = t["diffuse_lambert_blend"].detach().reshape(1, 1).expand(n, 1).clone().requires_grad_(True)
+        leaves.append(beta)
+    elif isinstance(beta, torch.Tensor):
+        beta = beta.detach()
+    material = Material(alpha, cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel, beta)
     out = shade(looked, gb, material, Lighting(light_rgb, s_par))
     value = out.value
     gain = variables.frame_gain(gb.frame)

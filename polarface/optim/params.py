@@ -1,7 +1,7 @@
 """The optimizer's variables, separate from the renderer's inputs: texture maps at the current level
-plus the global roughness blend and the parallel-filter diffuse scale. Values are kept in their valid
+plus the global roughness blend, the parallel-filter diffuse scale and the diffuse Lambert blend β. Values are kept in their valid
 ranges by projection after every step (albedo, gain, ambient >= 0; unit normals with z > 0;
-alpha in [0, 1]; diffuse scale >= 0)."""
+alpha and β in [0, 1]; diffuse scale >= 0)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from polarface.shading.brdf import Material
 from polarface.textures.resize import normalize_normal_map, resize_texture
 from polarface.textures.texture_set import TEXTURE_NAMES, TextureSet
 
-GLOBAL_NAMES = ("roughness_blend", "diffuse_scale_parallel")
+GLOBAL_NAMES = ("roughness_blend", "diffuse_scale_parallel", "diffuse_lambert_blend")
 EXPOSURE_MODES = {"off": 0, "gain": 1, "gain_wb": 3}  # channels of the per-frame gain
 
 
@@ -32,6 +32,7 @@ class FitVariables:
         t = dict(init.maps())
         t["roughness_blend"] = torch.tensor(roughness_blend, device=device, dtype=dtype)
         t["diffuse_scale_parallel"] = torch.ones(3, device=device, dtype=dtype)
+        t["diffuse_lambert_blend"] = torch.zeros((), device=device, dtype=dtype)
         if EXPOSURE_MODES[exposure]:
             t["frame_gain"] = torch.ones(frames, EXPOSURE_MODES[exposure], device=device, dtype=dtype)
         return cls(t)
@@ -57,6 +58,8 @@ class FitVariables:
         for k in ("diffuse_albedo", "specular_gain", "ambient", "diffuse_scale_parallel"):
             t[k].clamp_(min=0.0)
         t["roughness_blend"].clamp_(0.0, 1.0)
+        if "diffuse_lambert_blend" in t:
+            t["diffuse_lambert_blend"].clamp_(0.0, 1.0)
         t["normal"].copy_(normalize_normal_map(t["normal"]))
         if "frame_gain" in t:
             t["frame_gain"].clamp_(min=1e-3)
@@ -79,7 +82,18 @@ class FitVariables:
         return TextureSet(**{k: self.tensors[k] for k in TEXTURE_NAMES})
 
     def material(self, lobe_exponents, lobes_normalized: bool, f0: float, use_fresnel: bool) -> Material:
-        return Material(self.tensors["roughness_blend"], tuple(lobe_exponents), lobes_normalized, f0, use_fresnel)
+        """β is passed as the tensor only while it trains (or once it is not 0), so that the paper's model runs
+        the same operations as before β existed."""
+        return Material(self.tensors["roughness_blend"], tuple(lobe_exponents), lobes_normalized, f0, use_fresnel,
+                        self.lambert_blend())
+
+    def lambert_blend(self) -> float | torch.Tensor:
+        """β as the renderer takes it: the tensor while it trains or once fitted, else the number 0.0 (a
+        checkpoint written before β existed has none: 0)."""
+        b = self.tensors.get("diffuse_lambert_blend")
+        if b is None or (not b.requires_grad and float(b) == 0.0):
+            return 0.0
+        return b
 
     def lighting(self, light_rgb: torch.Tensor) -> Lighting:
         return Lighting(light_rgb, self.tensors["diffuse_scale_parallel"])

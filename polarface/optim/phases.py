@@ -19,6 +19,9 @@ class Phase:
 
 def phases_for(cfg: FitConfig) -> tuple[Phase, ...]:
     phases = _phases(cfg)
+    if cfg.fit_diffuse_falloff:  # β trains where the diffuse is fitted: the cross step (or the joint one)
+        phases = tuple(Phase(p.name, p.polarizations, p.trainable + ("diffuse_lambert_blend",), p.level_maps)
+                       if "diffuse_albedo" in p.trainable else p for p in phases)
     if cfg.fit_exposure == "off":
         return phases
     # the per-frame exposure / white-balance gains train in every step (each step's own frames)

@@ -58,7 +58,8 @@ def scene_from_run(run: RunDir, device="cpu", mesh: Mesh | None = None) -> Scene
     return Scene(
         mesh=mesh, mesh_t=MeshTensors.from_mesh(mesh, device), caster=EmbreeCaster(mesh.positions, mesh.faces),
         textures=TextureSet.from_images(run.textures, device),
-        material=Material(m.roughness_blend, tuple(m.lobe_exponents), m.lobes_normalized, m.f0),
+        material=Material(m.roughness_blend, tuple(m.lobe_exponents), m.lobes_normalized, m.f0,
+                          diffuse_lambert_blend=m.diffuse_lambert_blend),
         diffuse_scale_parallel=torch.tensor(m.diffuse_scale_parallel, dtype=torch.float32, device=device),
         light_intensity=m.light_intensity, device=device,
     )

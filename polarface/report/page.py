@@ -156,6 +156,7 @@ def write_report(run_dir, capture=None, *, extra_sections: list[tuple[str, str]]
              _table(["material", "value"], [
                  ["roughness blend α (D = α D_12 + (1 − α) D_48)", m.roughness_blend],
                  ["lobe exponents", ", ".join(f"{p:g}" for p in m.lobe_exponents)],
+                 ["diffuse Lambert blend β (f_d = (1 − β) eq. (4) + β k_d/π)", m.diffuse_lambert_blend],
                  ["F0", m.f0], ["diffuse scale of the parallel filter s", ", ".join(f"{v:.4f}" for v in m.diffuse_scale_parallel)],
                  ["light intensity", m.light_intensity], ["scene scale", m.scene_scale]])]
     cap_dir = None if capture is None else (capture if capture.is_dir() else capture.parent)

@@ -9,6 +9,9 @@ towards the light, ``ω_o`` towards the camera and ``h = normalize(ω_i + ω_o)`
     f_d = \tfrac{28 k_d}{23\pi}(1 - F_0)\,a(\mathbf n\cdot\omega_i)\,a(\mathbf n\cdot\omega_o)
           \quad\text{(eq. (4))},\qquad a(c) = 1 - (1 - c/2)^5
 
+(with a diffuse Lambert blend β ≠ 0, ``f_d = (1 − β)·eq. (4) + β k_d/π``: the diffuse angular fall-off
+as a global fitted from the data, ``reconstruct --fit-diffuse-falloff``; β = 0 is the paper's model)
+
     f_a = k_a\,(1 - (1 - F_0)\,a(\mathbf n\cdot\omega_i)\,a(\mathbf n\cdot\omega_o)) \quad\text{(eq. (5))}
 
     f_s = k_s\,D(\mathbf n\cdot\mathbf h)\,G\,F / (4(\mathbf n\cdot\omega_i)(\mathbf n\cdot\omega_o)),
@@ -46,6 +49,8 @@ class Material:
         use_fresnel: ``False`` is the paper's "no Fresnel" ablation (Fig. 8): every Fresnel factor
             is dropped — diffuse becomes Lambertian ``k_d/π``, ambient the constant ``k_a``,
             specular uses the constant ``F = F0``.
+        diffuse_lambert_blend: β in ``f_d = (1 − β) f_AS + β k_d/π`` (0: eq. (4), the paper's; 1:
+            Lambertian); a tensor while it is optimized (``--fit-diffuse-falloff``).
     """
 
     roughness_blend: float | Tensor = 0.5
@@ -53,6 +58,7 @@ class Material:
     lobes_normalized: bool = True
     f0: float = 0.04
     use_fresnel: bool = True
+    diffuse_lambert_blend: float | Tensor = 0.0
 
     def __post_init__(self) -> None:
         exps = tuple(float(p) for p in self.lobe_exponents)
@@ -63,6 +69,9 @@ class Material:
             raise ValueError(f"f0 must lie in [0, 1), got {self.f0!r}")
         if not isinstance(self.roughness_blend, Tensor) and not 0.0 <= self.roughness_blend <= 1.0:
             raise ValueError(f"roughness_blend must lie in [0, 1], got {self.roughness_blend!r}")
+        b = self.diffuse_lambert_blend
+        if not isinstance(b, Tensor) and not 0.0 <= b <= 1.0:
+            raise ValueError(f"diffuse_lambert_blend must lie in [0, 1], got {b!r}")
 
 
 @dataclass(frozen=True)
@@ -144,7 +153,8 @@ def evaluate_brdf(
         n, w_i, w_o: ``(...,3)`` unit vectors: shading normal, towards the light, towards the camera.
         material: the global values (default :class:`Material()`); ``use_fresnel=False`` is the
             "no Fresnel" ablation — Lambertian ``k_d/π`` diffuse, constant ``k_a`` ambient,
-            ``F = F0`` specular.
+            ``F = F0`` specular; ``diffuse_lambert_blend`` β blends eq. (4) toward Lambert (a scalar, or
+            ``(...,1)`` per point).
 
     Returns:
         :class:`BRDFTerms`, every term 0 where ``n·ω_i ≤ 0`` or ``n·ω_o ≤ 0`` (finite gradients).
@@ -158,6 +168,9 @@ def evaluate_brdf(
         f_d = _zeros(ref, 3)
     elif m.use_fresnel:
         f_d = ashikhmin_shirley_diffuse(k_d, ci, co, m.f0)
+        b = m.diffuse_lambert_blend
+        if isinstance(b, Tensor) or b != 0.0:  # β = 0 (a number): eq. (4) exactly, nothing added
+            f_d = (1.0 - b) * f_d + b * lambertian_diffuse(k_d, ci, co)
     else:
         f_d = lambertian_diffuse(k_d, ci, co)
 

@@ -32,6 +32,7 @@ uniform vec3 lightPos;
 uniform vec3 lightRGB;
 uniform vec3 diffuseScale;
 uniform float alpha;
+uniform float lambertBlend;  // β: f_d = (1 - β) eq. 4 + β kd / π (material.json diffuse_lambert_blend)
 uniform float p1;
 uniform float p2;
 uniform float f0;
@@ -87,7 +88,7 @@ void main() {
   if (ci > 0.0 && co > 0.0) {
     float cic = min(ci, 1.0), coc = min(co, 1.0);
     float a2 = asFactor(cic) * asFactor(coc);
-    vec3 fd = kd * (28.0 / (23.0 * PI)) * (1.0 - f0) * a2;               // eq. 4
+    vec3 fd = kd * ((1.0 - lambertBlend) * (28.0 / (23.0 * PI)) * (1.0 - f0) * a2 + lambertBlend / PI);  // eq. 4
     vec3 fa = ka * (1.0 - (1.0 - f0) * a2);                              // eq. 5
     float D = alpha * lobe(nh, p1) + (1.0 - alpha) * lobe(nh, p2);
     float nhc = max(nh, 0.0), ohc = max(oh, 1e-6);
