@@ -17,7 +17,7 @@ import torch
 
 from polarface.errors import InputError
 from polarface.optim.batch_loss import batch_loss
-from polarface.render.renderer import Lighting, render
+from polarface.render.renderer import Lighting
 from polarface.rundir import MaterialFile, read_material, write_material
 from polarface.shading.brdf import Material, evaluate_brdf
 from polarface.textures.texture_set import TextureSet

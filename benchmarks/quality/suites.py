@@ -42,14 +42,17 @@ DERIVED_DESCRIPTIONS = {"joint_parallel_only": "one joint step on the parallel-p
 # attenuation map was recovered by `polarface calibrate flash` (benchmarks.scenes.calibrated_attenuation_capture).
 OPTIONS = {"fit_exposure_wb": {"fit_exposure": "gain_wb"}, "calibrated_attenuation": {},
            "keep_clipped": {"drop_clipped": False}, "no_fill": {"fill_unseen": False},
-           "gn": {"solver": "gn"}, "gn_no_prior": {"solver": "gn", "evidence_prior": 0.0}}
+           "gn": {"solver": "gn"}, "gn_no_prior": {"solver": "gn", "evidence_prior": 0.0},
+           "falloff": {"fit_diffuse_falloff": True}, "gn_falloff": {"solver": "gn", "fit_diffuse_falloff": True}}
 OPTION_DESCRIPTIONS = {"fit_exposure_wb": "reconstruct --fit-exposure gain_wb (per-frame exposure and white balance)",
                        "calibrated_attenuation": "the full method with M recovered by `calibrate flash` from "
                                                  "synthetic flat-target photos instead of the true M",
                       "keep_clipped": "clipped pixels used as if they were true (reconstruct's default drops them)",
                       "no_fill": "texels no pixel saw keep their initial values (the default fills them by pull-push)",
                       "gn": "reconstruct --solver gn: damped Gauss-Newton, full passes, with the evidence prior",
-                      "gn_no_prior": "--solver gn without the evidence prior (evidence_prior 0: the paper's loss alone)"}
+                      "gn_no_prior": "--solver gn without the evidence prior (evidence_prior 0: the paper's loss alone)",
+                      "falloff": "reconstruct --fit-diffuse-falloff: the diffuse fall-off β fitted with the diffuse maps",
+                      "gn_falloff": "reconstruct --solver gn --fit-diffuse-falloff"}
 VARIANTS = tuple(ABLATIONS) + tuple(DERIVED) + tuple(OPTIONS)  # full, no_attenuation, ..., joint_parallel_only, ...
 SUITES = {
     "quick": Suite("quick", ("synthetic-clean",),
@@ -78,12 +81,14 @@ SUITES = {
                          "--solver gn, with and without the evidence prior; the baselines (flat normals)",
                          only={"gn_no_prior": ("synthetic-clean",)}),
     "mismatch": Suite("mismatch", ("lee-perry-smith-lambert", "lee-perry-smith-skin", "lee-perry-smith-short"),
-                      ("full", "gn") + BASELINES, "tiny", "small",
+                      ("full", "gn", "falloff", "gn_falloff") + BASELINES, "tiny", "small",
                       "issue 10's findings 2 and 3: the head scan with few frames rendered by worlds that are not "
                       "the paper's model (benchmarks/world.py: Lambertian or Fresnel-transmission diffuse, GGX "
                       "specular, constant ambient; sensor noise, 8-bit), and a very short capture (6 photos per "
-                      "polarization, no video) in the paper's model; the Adam schedule (`fast`) vs --solver gn, "
-                      "beside the baselines (delit albedo, flat normals)"),
+                      "polarization, no video) in the paper's model; the Adam schedule (`fast`) vs --solver gn, each "
+                      "with and without --fit-diffuse-falloff, beside the baselines (delit albedo, flat normals)",
+                      only={"falloff": ("lee-perry-smith-lambert", "lee-perry-smith-skin"),
+                            "gn_falloff": ("lee-perry-smith-lambert", "lee-perry-smith-skin")}),
     "calibration": Suite("calibration", ("synthetic-clean", "synthetic-jitter"),
                          ("full", "no_attenuation", "calibrated_attenuation", "fit_exposure_wb"), "tiny", "small",
                          "tiny synthetic capture (quick-suite schedule): M recovered by `calibrate flash` vs the true "
