@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from polarface.render.renderer import RenderOutput, sample_textures
+from polarface.shading.brdf import BRDFTerms
 from polarface.shading.light import point_light_irradiance
 from polarface.shading.normal_map import apply_normal_map
 from polarface.vectors import unit
@@ -95,12 +96,9 @@ class World:
         fa = tex["ambient"] * valid
         fs = tex["specular_gain"] * ggx_specular((n * h).sum(-1, keepdim=True), ci, co,
                                                   (h * gb.w_i).sum(-1, keepdim=True)) * valid
-        par = gb.parallel[:, None]
-        s = lighting.diffuse_scale_parallel.to(fd.dtype)
-        fd = torch.where(par, fd * s, fd)
-        fs = torch.where(par, fs, torch.zeros_like(fs))
+        terms = BRDFTerms(fd, fa, fs).observed(gb.parallel, lighting.diffuse_scale_parallel)  # the polarizers
         irradiance = point_light_irradiance(gb.exposure_atten, ci, gb.light_dist)
         if visibility is not None:
             irradiance = irradiance * visibility.to(irradiance.dtype)[:, None]
-        value = lighting.light_rgb.to(fd.dtype) * irradiance * (fd + fa + fs)
-        return RenderOutput(value, fd, fa, fs, irradiance, n)
+        value = lighting.light_rgb.to(fd.dtype) * irradiance * terms.total()
+        return RenderOutput(value, terms.diffuse, terms.ambient, terms.specular, irradiance, n)

@@ -52,10 +52,9 @@ def batch_loss(textures: TextureSet, gb: GBuffer, material: Material, lighting: 
     """mean over records and channels of |W (gain · render(...) − target)|, W of eq. (6) at `resolution`.
     `gain` ((N,1) or (N,3)): a per-record factor on the prediction (`--fit-exposure`'s per-frame gains);
     the fused kernel has none, so a gain always takes the reference path; nor has it the diffuse Lambert blend
-    β (`Material.diffuse_lambert_blend`): a material with β (a tensor, or a number other than 0) does too."""
+    β (`Material.diffuse_lambert_blend`): a material that `blends_lambert` does too."""
     w = observation_weight(gb.normal, gb.w_o, gb.log2_footprint, resolution, mip_selection)
-    beta = material.diffuse_lambert_blend
-    if backend == "reference" or gain is not None or isinstance(beta, torch.Tensor) or beta != 0.0:
+    if backend == "reference" or gain is not None or material.blends_lambert:
         out = render(textures, gb, material, lighting, filtering=filtering)
         return weighted_l1(out.value if gain is None else out.value * gain, gb.target, w)
     if backend != "fast":

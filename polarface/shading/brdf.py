@@ -73,6 +73,13 @@ class Material:
         if not isinstance(b, Tensor) and not 0.0 <= b <= 1.0:
             raise ValueError(f"diffuse_lambert_blend must lie in [0, 1], got {b!r}")
 
+    @property
+    def blends_lambert(self) -> bool:
+        """True where β enters the diffuse term: a tensor (trained or fitted), or a number other than 0.
+        β = 0 as a number is eq. (4) exactly, with no extra operations."""
+        b = self.diffuse_lambert_blend
+        return isinstance(b, Tensor) or b != 0.0
+
 
 @dataclass(frozen=True)
 class ShadingCosines:
@@ -168,8 +175,8 @@ def evaluate_brdf(
         f_d = _zeros(ref, 3)
     elif m.use_fresnel:
         f_d = ashikhmin_shirley_diffuse(k_d, ci, co, m.f0)
-        b = m.diffuse_lambert_blend
-        if isinstance(b, Tensor) or b != 0.0:  # β = 0 (a number): eq. (4) exactly, nothing added
+        if m.blends_lambert:
+            b = m.diffuse_lambert_blend
             f_d = (1.0 - b) * f_d + b * lambertian_diffuse(k_d, ci, co)
     else:
         f_d = lambertian_diffuse(k_d, ci, co)
