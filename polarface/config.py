@@ -61,6 +61,10 @@ class FitConfig:
     # Fit the diffuse angular fall-off: β in f_d = (1 − β)·eq. (4) + β·k_d/π, one global trained with the
     # diffuse maps (issue 10: a world whose diffuse is not eq. (4)'s); False keeps the paper's β = 0
     fit_diffuse_falloff: bool = False
+    # A texel that fewer than this many of a step's frames see keeps the normal its level started from
+    # (flat at the first level): with one co-located flash, one or two views cannot tell a tilt from
+    # albedo (issue 10, finding 3). 0: every seen texel's normal trains (as before)
+    normal_min_views: int = 0
     # Ablations (the paper's Figs. 8-10): all True/False/"all" = the full method.
     use_attenuation: bool = True  # False: M = 1
     use_fresnel: bool = True  # False: no Fresnel factors in any term

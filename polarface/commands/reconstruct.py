@@ -49,6 +49,8 @@ def run(a) -> None:
         overrides["evidence_prior"] = a.evidence_prior
     if a.fit_diffuse_falloff:
         overrides["fit_diffuse_falloff"] = True
+    if a.normal_min_views is not None:
+        overrides["normal_min_views"] = a.normal_min_views
     if a.solver == "gn" and a.fit_exposure != "off":
         raise InputError(a.capture, "--solver gn cannot fit per-frame exposure yet", key="--fit-exposure",
                          expected="--fit-exposure off with --solver gn, or --solver adam")
@@ -162,6 +164,10 @@ def add_parser(subparsers) -> None:
                    help="fit the diffuse angular fall-off from the data: one global β in f_d = (1 - β)·eq. (4) + "
                         "β·k_d/π, trained with the diffuse maps, written to material.json (docs/reconstruction.md); "
                         "uses the reference backend (default: off, β = 0 as in the paper)")
+    s.add_argument("--normal-min-views", type=count_arg, default=None, metavar="N",
+                   help="a texel that fewer than N of a step's frames see keeps the normal its level started from "
+                        "(flat at the first level): one or two views under a co-located flash cannot tell a tilt "
+                        "from albedo; 0 trains every seen texel's normal (default: 0)")
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from RUN_DIR/checkpoints/latest.pt (same options) (default: off)")
     s.add_argument("--checkpoint-minutes", type=float, default=None, metavar="MIN",

@@ -64,16 +64,20 @@ class ViewsMetrics:
     texels_seen: int | None = None  # texels seen by at least one frame
     median_views: float | None = None  # median number of frames that see such a texel
     share_1_2_views: float | None = None  # 0..1, share of them seen by only one or two frames
+    # 0..1, share of them seen by fewer than `normal_min_views` frames, whose normal kept its level's
+    # starting value (None: the option was off)
+    share_normal_fixed: float | None = None
 
     def to_json(self) -> dict:
         return _drop_none({"texels_seen": self.texels_seen, "median_views": self.median_views,
-                           "share_1_2_views": self.share_1_2_views})
+                           "share_1_2_views": self.share_1_2_views, "share_normal_fixed": self.share_normal_fixed})
 
     @classmethod
     def _read(cls, r: JsonReader) -> ViewsMetrics:
         return cls(texels_seen=r.get("texels_seen", INT, optional=True),
                    median_views=r.get("median_views", FLOAT, optional=True),
-                   share_1_2_views=r.get("share_1_2_views", FLOAT, optional=True))
+                   share_1_2_views=r.get("share_1_2_views", FLOAT, optional=True),
+                   share_normal_fixed=r.get("share_normal_fixed", FLOAT, optional=True))
 
 
 @dataclass

@@ -233,7 +233,8 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
                 lstate = LevelState()
             on_stage(f"level {pi * len(levels) + li + 1} of {len(phases) * len(levels)} ({phase.name} {res}px)")
             data = level_data(records, res, cfg.coarse_to_fine, mesh_t, frames_t, cfg.gbuffer_cache_mb,
-                              count_views=li == len(levels) - 1)  # the last level's views go in metrics.json
+                              # the last level's views go in metrics.json; every level's gate the normals
+                              count_views=li == len(levels) - 1 or cfg.normal_min_views > 0)
 
             def stop_check():
                 nonlocal total_iters
@@ -261,7 +262,7 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
                 if li == len(levels) - 1:
                     ev = data.evidence.cpu().numpy()
                     evidence = ev if evidence is None else np.minimum(evidence, ev)
-                    steps[pi].views = views_summary(data.views)
+                    steps[pi].views = views_summary(data.views, cfg.normal_min_views if "normal" in phase.trainable else 0)
                 del data
                 nxt = (pi, li + 1) if li + 1 < len(levels) else (pi + 1, 0)
                 save(*nxt, lstate)
@@ -293,9 +294,10 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
 FEW_VIEWS_WARNING = 3  # warn when the median texel seen at all was seen from fewer frames than this
 
 
-def views_summary(views: torch.Tensor | None) -> ViewsMetrics:
+def views_summary(views: torch.Tensor | None, normal_min_views: int = 0) -> ViewsMetrics:
     """Of the texels some frame sees at the last level: how many, the median number of frames that see
-    each, and the share seen by only one or two frames (`optim.fit.LevelData.views`)."""
+    each, the share seen by only one or two frames (`optim.fit.LevelData.views`) and, with
+    `normal_min_views` > 0, the share whose normal was kept fixed (seen by fewer frames than that)."""
     if views is None:
         return ViewsMetrics()
     v = views.reshape(-1).cpu()
@@ -303,7 +305,9 @@ def views_summary(views: torch.Tensor | None) -> ViewsMetrics:
     if len(v) == 0:
         return ViewsMetrics(texels_seen=0)
     return ViewsMetrics(texels_seen=int(len(v)), median_views=float(v.median()),
-                        share_1_2_views=float((v <= 2).float().mean()))
+                        share_1_2_views=float((v <= 2).float().mean()),
+                        share_normal_fixed=float((v < normal_min_views).float().mean()) if normal_min_views > 0
+                        else None)
 
 
 def views_warning(steps: list[StepMetrics]) -> str | None:
@@ -313,10 +317,14 @@ def views_warning(steps: list[StepMetrics]) -> str | None:
     for p in steps:
         v = p.views
         if v is not None and v.median_views is not None and v.median_views < FEW_VIEWS_WARNING:
-            return (f"the {p.name} step saw the median texel from only {v.median_views:.0f} frame(s) "
-                    f"({100 * v.share_1_2_views:.0f}% of the {v.texels_seen} texels seen by one or two): its "
-                    "normal map may be worse than the mesh's own normals; capture more views (the paper had "
-                    "dozens per texel)")
+            head = (f"the {p.name} step saw the median texel from only {v.median_views:.0f} frame(s) "
+                    f"({100 * v.share_1_2_views:.0f}% of the {v.texels_seen} texels seen by one or two): ")
+            if v.share_normal_fixed:
+                return (head + f"{100 * v.share_normal_fixed:.0f}% of them held the normal of the coarser level, "
+                        "the mesh's at the first (--normal-min-views), so the map has little detail there; capture more views "
+                        "(the paper had dozens per texel)")
+            return (head + "its normal map may be worse than the mesh's own normals; capture more views (the "
+                    "paper had dozens per texel), or pass --normal-min-views 3")
     return None
 
 

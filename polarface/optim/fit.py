@@ -50,6 +50,17 @@ class LevelData:
         """(R,R) bool: texels some record's lookup reaches with non-zero weight."""
         return self.evidence > 0
 
+    def normal_free(self, min_views: int) -> torch.Tensor | None:
+        """(R,R) bool: the texels whose normal trains at this level — seen by at least `min_views` of its
+        frames (`FitConfig.normal_min_views`); None when every texel's may (`min_views` 0). With a
+        co-located flash, a frame gives a texel one shading value per channel: albedo and a tilt toward
+        the light trade against each other exactly, and only three or more view directions separate them."""
+        if min_views <= 0:
+            return None
+        if self.views is None:
+            raise ValueError("normal_min_views needs the level's views: level_data(..., count_views=True)")
+        return self.views >= min_views
+
     def batch(self, which: torch.Tensor, mesh: MeshTensors, frames: FrameTable) -> GBuffer:
         """The decoded records of the frames at positions `which` (from the cache, or decoded now)."""
         idx = torch.cat([torch.arange(int(s), int(s) + int(c), device=self.records.tri.device)
@@ -173,6 +184,8 @@ def fit_level(variables: FitVariables, phase: Phase, data: LevelData, mesh: Mesh
     if state.generator is not None:
         gen.set_state(state.generator)
     cover = data.touched.to(variables.tensors["diffuse_albedo"].dtype)
+    free = data.normal_free(cfg.normal_min_views) if "normal" in phase.trainable else None
+    normal_cover = cover if free is None else cover * free.to(cover.dtype)
     mip_sel = cfg.coarse_to_fine
     backend = resolve_backend(cfg.backend, cover.device)
     n_frames = len(data.frame_ids)
@@ -196,9 +209,9 @@ def fit_level(variables: FitVariables, phase: Phase, data: LevelData, mesh: Mesh
         opt.zero_grad(set_to_none=True)
         loss.backward()
         with torch.no_grad():
-            for k in phase.trainable:  # texels no record touches keep their value
+            for k in phase.trainable:  # texels no record touches keep their value (normals: too few views)
                 if k in TEXTURE_NAMES and variables.tensors[k].grad is not None:
-                    variables.tensors[k].grad.mul_(cover)
+                    variables.tensors[k].grad.mul_(normal_cover if k == "normal" else cover)
         opt.step()
         variables.project()
         if "frame_gain" in phase.trainable:

@@ -289,10 +289,12 @@ def _add_ambient_regularizer(acc: torch.Tensor, layout: Layout, variables: FitVa
     return value
 
 
-def solve_step(eq: NormalEquations, layout: Layout, lam: float, cover: torch.Tensor, boost: float = 1.0
-               ) -> tuple[torch.Tensor, torch.Tensor]:
+def solve_step(eq: NormalEquations, layout: Layout, lam: float, cover: torch.Tensor, boost: float = 1.0,
+               normal_free: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """The damped step (module docstring, step 4): (P, R, R) for the maps (0 off `cover`) and (G,) for
-    the globals; `boost` > 1 lengthens it (over-relaxation, for when the bound is loose)."""
+    the globals; `boost` > 1 lengthens it (over-relaxation, for when the bound is loose). `normal_free`
+    ((R,R) bool, `LevelData.normal_free`): where False the normal's step is 0 and the texel's other
+    values take the step of the system without it (its rows and columns dropped)."""
     P, G = layout.P, layout.G
     R = cover.shape[-1]
     dev = eq.tex.device
@@ -310,17 +312,22 @@ def solve_step(eq: NormalEquations, layout: Layout, lam: float, cover: torch.Ten
         H = torch.zeros(len(idx), P, P, dtype=torch.float64, device=dev)
         H[:, iu0, iu1] = cols[:, :layout.n_sym]
         H[:, iu1, iu0] = cols[:, :layout.n_sym]
-        g = cols[:, layout.n_sym:layout.n_sym + P]
+        g = cols[:, layout.n_sym:layout.n_sym + P].clone()
+        C = cols[:, layout.n_sym + P:].reshape(len(idx), P, G).clone() if G else None
         d = torch.diagonal(H, dim1=1, dim2=2)
-        mu = 1e-6 * d.mean(1, keepdim=True) + 1e-12
+        free = torch.ones_like(d, dtype=torch.bool)
+        if normal_free is not None and "normal" in layout.map_slices:
+            free[:, layout.map_slices["normal"]] = normal_free.reshape(-1)[idx, None]
+        mu = 1e-6 * (d * free).sum(1, keepdim=True) / free.sum(1, keepdim=True) + 1e-12
         H = H + torch.diag_embed(lam * d + mu)
+        if not bool(free.all()):
+            _fix_rows(H, g, C, ~free)
         L, info = torch.linalg.cholesky_ex(H)
         if bool((info > 0).any()):  # not positive definite in rounding: more damping there
             bad = info > 0
             L[bad] = torch.linalg.cholesky(H[bad] + eye * (1e-3 * d[bad].mean(1, keepdim=True)[:, :, None] + 1e-9))
         rhs = g[:, :, None]
         if G:
-            C = cols[:, layout.n_sym + P:].reshape(len(idx), P, G)
             rhs = torch.cat([rhs, C], 2)
         X = torch.cholesky_solve(rhs, L)
         hg = X[:, :, 0]
@@ -345,6 +352,18 @@ def solve_step(eq: NormalEquations, layout: Layout, lam: float, cover: torch.Ten
         length = step_t[layout.map_slices["normal"]].norm(dim=0)
         step_t *= (MAX_NORMAL_STEP / length.clamp_min(MAX_NORMAL_STEP))[None]
     return step_t.reshape(P, R, R), step_g
+
+
+def _fix_rows(H: torch.Tensor, g: torch.Tensor, C: torch.Tensor | None, fixed: torch.Tensor) -> None:
+    """In place, where `fixed` (M, P) is True: the system without those parameters — their rows and
+    columns of H zero but a unit diagonal, their gradient and global coupling zero, so their step is
+    exactly 0 and the texel's other values solve as if they were constants."""
+    keep = (~fixed).to(H.dtype)
+    H.mul_(keep[:, :, None] * keep[:, None, :])
+    torch.diagonal(H, dim1=1, dim2=2).add_(fixed.to(H.dtype))
+    g.mul_(keep)
+    if C is not None:
+        C.mul_(keep[:, :, None])
 
 
 def _apply(variables: FitVariables, layout: Layout, step_t: torch.Tensor, step_g: torch.Tensor) -> None:
@@ -394,6 +413,7 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
     variables.set_trainable(())
     chunks = lambda: _record_chunks(data, mesh, frames)  # noqa: E731
     cover = data.touched
+    free = data.normal_free(cfg.normal_min_views) if "normal" in phase.trainable else None
     sched = cfg.schedule
     t0 = time.perf_counter()
     last_ckpt = time.monotonic()
@@ -412,7 +432,7 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
     done = converged_gn(state.history, cfg) or len(data.records) == 0
     if best is not None and not done:
         eq = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
-        _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost))
+        _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost, free))
         floor = IRLS_FLOOR * eq.mean_abs
     while not done and state.iteration < sched.gn_iterations:
         trial = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
@@ -441,7 +461,7 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
         bar.set_postfix(loss=f"{eq.loss:.6f}", lam=f"{lam:.0e}")
         done = converged_gn(state.history, cfg) or lam >= LAMBDA_MAX
         if not done:
-            _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost))
+            _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost, free))
         if stop_check is not None:
             stop_check()
         state.optimizer = None
