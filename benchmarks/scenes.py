@@ -37,7 +37,8 @@ REPO = Path(__file__).resolve().parents[1]
 HEAD_DATA = REPO.parent / "shared" / "data" / "lee-perry-smith-head"
 HEAD_CREDIT = "Infinite, 3D Head Scan by Lee Perry-Smith, Infinite-Realities, CC BY 3.0"
 SCENES = ("synthetic-clean", "synthetic-noisy", "lee-perry-smith", "synthetic-jitter", "synthetic-clipped",
-          "lee-perry-smith-exact", "lee-perry-smith-lambert", "lee-perry-smith-skin", "lee-perry-smith-short")
+          "lee-perry-smith-exact", "lee-perry-smith-lambert", "lee-perry-smith-skin", "lee-perry-smith-short",
+          "lee-perry-smith-skin-bounce")
 # lee-perry-smith-exact: the head scan with few, small frames (HEAD_PRESETS["few"]: 8 photos + 16 video
 # frames per polarization) rendered by eqs. (1)-(5) exactly — no noise, 16-bit PNGs: the data allow a
 # near-exact answer, so what the fit gets wrong there is the optimizer's (issue 10, finding 1).
@@ -45,10 +46,14 @@ SCENES = ("synthetic-clean", "synthetic-noisy", "lee-perry-smith", "synthetic-ji
 # (benchmarks/world.py: Lambertian or Fresnel-transmission diffuse, GGX/Smith specular, constant ambient),
 # with sensor noise and 8-bit PNGs (issue 10, finding 2). lee-perry-smith-short: a very short capture
 # (6 photos per polarization, no video; 1-2 views per texel), the paper's model, noise, 8-bit (finding 3).
+# lee-perry-smith-skin-bounce: -skin plus one bounce of diffuse interreflection (benchmarks/bounce.py,
+# BOUNCE_SAMPLES directions a pixel).
+BOUNCE_SAMPLES = 32
 HEAD_SCENES = {"lee-perry-smith": ("small", True, 8, None), "lee-perry-smith-exact": ("few", False, 16, None),
                "lee-perry-smith-lambert": ("few", True, 8, "lambert-ggx"),
                "lee-perry-smith-skin": ("few", True, 8, "skin-ggx"),
-               "lee-perry-smith-short": ("short", True, 8, None)}  # preset, noise, bits, world (None: the model)
+               "lee-perry-smith-short": ("short", True, 8, None),  # preset, noise, bits, world (None: the model)
+               "lee-perry-smith-skin-bounce": ("few", True, 8, "skin-ggx+bounce")}
 # synthetic-clipped: synthetic-clean overexposed by OVEREXPOSE (every frame, its `exposure` raised to
 # match, so the model is right and only the clipping is new): the brightest skin and the highlights
 # clip at the top code value, as in a phone capture whose exposure was set too high (issue 10)
@@ -117,17 +122,26 @@ def write_head_capture(out: str | Path, preset: str | HeadPreset = "small", *, d
     `world`: render by `benchmarks.world.World(world)` instead of the paper's model."""
     from polarface.render.renderer import render
 
+    p = HEAD_PRESETS[preset] if isinstance(preset, str) else preset
+    if not head_available(data):
+        raise FileNotFoundError(f"the Lee Perry-Smith head scan is not at {data}")
+    mesh = build_mesh(load_head_mesh(data))
     shader = render
     if world is not None:
         from benchmarks.world import World
 
-        shader = World(world).render
-    p = HEAD_PRESETS[preset] if isinstance(preset, str) else preset
-    if not head_available(data):
-        raise FileNotFoundError(f"the Lee Perry-Smith head scan is not at {data}")
+        name, _, extra = world.partition("+")
+        bounce = None
+        if extra == "bounce":  # one bounce of interreflection, traced against the mesh as rendered (scaled)
+            from benchmarks.bounce import OneBounce
+
+            bounce = OneBounce(mesh.scaled(1.0 / mesh.largest_side()), samples=BOUNCE_SAMPLES, seed=seed)
+        elif extra:
+            raise ValueError(f"unknown world option {extra!r} in {world!r}; the one option is '+bounce'")
+        shader = World(name, bounce).render
     rng = np.random.default_rng(seed)
     out = synth.write_rendered_capture(
-        out, build_mesh(load_head_mesh(data)), head_textures(data),
+        out, mesh, head_textures(data),
         lambda: synth.shot_list(p, rng, photo_pitches=(-12.0, 8.0)), rng, photo_size=p.photo_size,
         video_size=p.video_size, attenuation=phone_flash_attenuation(), flash_offset=p.flash_offset_m,
         noise=noise, bits=bits, image_format="png", progress=progress, shader=shader)
@@ -145,7 +159,8 @@ def _generator_fingerprint() -> str:
     import polarface.jobs.synth as pkg
 
     h = hashlib.sha1()
-    for f in sorted(Path(pkg.__file__).parent.glob("*.py")) + [Path(__file__), Path(__file__).with_name("world.py")]:
+    here = Path(__file__)
+    for f in sorted(Path(pkg.__file__).parent.glob("*.py")) + [here, here.with_name("world.py"), here.with_name("bounce.py")]:
         h.update(f.read_bytes())
     return h.hexdigest()[:16]
 

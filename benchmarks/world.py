@@ -12,16 +12,18 @@ other reflectance laws, so that the benchmark sees what the fit does when its mo
   ``k_d``), the same ambient and GGX lobe.
 
 Geometry, the flash (exposure · M(p) · (n·ω_i)₊ / d²), shadows and the polarizers (cross: diffuse +
-ambient; parallel: s · diffuse + ambient + specular) are the capture's, as for every scene. Not
-modelled: interreflection and subsurface transport (a path tracer's job; Mitsuba 3, see
-shared/design/dependencies.md, was not wired in). The ground-truth maps keep their meaning: ``k_d`` is
+ambient; parallel: s · diffuse + ambient + specular) are the capture's, as for every scene. With a
+`bounce` (`benchmarks.bounce.OneBounce`), one bounce of diffuse interreflection is added, Monte Carlo
+ray traced against the mesh (depolarized: through either filter as the diffuse term). Not modelled:
+further bounces and subsurface transport (Mitsuba 3, see shared/design/dependencies.md, was not wired in).
+The ground-truth maps keep their meaning: ``k_d`` is
 the diffuse albedo at normal incidence, ``k_s`` the specular gain (scale of the lobe), ``k_a`` the ambient.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -73,6 +75,7 @@ def ggx_specular(n_dot_h, n_dot_i, n_dot_o, h_dot_i, alpha: float = GGX_ALPHA, e
 @dataclass(frozen=True)
 class World:
     name: str
+    bounce: object | None = field(default=None, compare=False)  # a benchmarks.bounce.OneBounce, or None
 
     def __post_init__(self) -> None:
         if self.name not in WORLDS:
@@ -101,4 +104,11 @@ class World:
         if visibility is not None:
             irradiance = irradiance * visibility.to(irradiance.dtype)[:, None]
         value = lighting.light_rgb.to(fd.dtype) * irradiance * terms.total()
+        if self.bounce is not None:
+            ind = self.bounce.radiance(textures.diffuse_albedo, tex["diffuse_albedo"], gb.position, gb.normal, n,
+                                       gb.w_o, gb.position + gb.w_i * gb.light_dist, gb.exposure_atten,
+                                       self.diffuse).to(value)
+            s_par = lighting.diffuse_scale_parallel.to(value).reshape(1, -1)
+            ind = torch.where(gb.parallel.reshape(-1, 1), ind * s_par, ind)  # depolarized, as the diffuse term
+            value = value + lighting.light_rgb.to(value) * ind
         return RenderOutput(value, terms.diffuse, terms.ambient, terms.specular, irradiance, n)

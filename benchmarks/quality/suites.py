@@ -43,7 +43,9 @@ DERIVED_DESCRIPTIONS = {"joint_parallel_only": "one joint step on the parallel-p
 OPTIONS = {"fit_exposure_wb": {"fit_exposure": "gain_wb"}, "calibrated_attenuation": {},
            "keep_clipped": {"drop_clipped": False}, "no_fill": {"fill_unseen": False},
            "gn": {"solver": "gn"}, "gn_no_prior": {"solver": "gn", "evidence_prior": 0.0},
-           "falloff": {"fit_diffuse_falloff": True}, "gn_falloff": {"solver": "gn", "fit_diffuse_falloff": True}}
+           "falloff": {"fit_diffuse_falloff": True}, "gn_falloff": {"solver": "gn", "fit_diffuse_falloff": True},
+           "views": {"normal_min_views": 3}, "gn_views": {"solver": "gn", "normal_min_views": 3},
+           "gn_falloff_views": {"solver": "gn", "fit_diffuse_falloff": True, "normal_min_views": 3}}
 OPTION_DESCRIPTIONS = {"fit_exposure_wb": "reconstruct --fit-exposure gain_wb (per-frame exposure and white balance)",
                        "calibrated_attenuation": "the full method with M recovered by `calibrate flash` from "
                                                  "synthetic flat-target photos instead of the true M",
@@ -52,7 +54,11 @@ OPTION_DESCRIPTIONS = {"fit_exposure_wb": "reconstruct --fit-exposure gain_wb (p
                       "gn": "reconstruct --solver gn: damped Gauss-Newton, full passes, with the evidence prior",
                       "gn_no_prior": "--solver gn without the evidence prior (evidence_prior 0: the paper's loss alone)",
                       "falloff": "reconstruct --fit-diffuse-falloff: the diffuse fall-off β fitted with the diffuse maps",
-                      "gn_falloff": "reconstruct --solver gn --fit-diffuse-falloff"}
+                      "gn_falloff": "reconstruct --solver gn --fit-diffuse-falloff",
+                      "views": "reconstruct --normal-min-views 3: a texel fewer than 3 of a step's frames see keeps "
+                               "its level's starting normal (flat at the first level)",
+                      "gn_views": "reconstruct --solver gn --normal-min-views 3",
+                      "gn_falloff_views": "reconstruct --solver gn --fit-diffuse-falloff --normal-min-views 3"}
 VARIANTS = tuple(ABLATIONS) + tuple(DERIVED) + tuple(OPTIONS)  # full, no_attenuation, ..., joint_parallel_only, ...
 SUITES = {
     "quick": Suite("quick", ("synthetic-clean",),
@@ -80,15 +86,24 @@ SUITES = {
                          "polarization); the paper's Adam schedule (smoke / fast preset, its convergence rule) vs "
                          "--solver gn, with and without the evidence prior; the baselines (flat normals)",
                          only={"gn_no_prior": ("synthetic-clean",)}),
-    "mismatch": Suite("mismatch", ("lee-perry-smith-lambert", "lee-perry-smith-skin", "lee-perry-smith-short"),
-                      ("full", "gn", "falloff", "gn_falloff") + BASELINES, "tiny", "small",
+    "mismatch": Suite("mismatch", ("lee-perry-smith-lambert", "lee-perry-smith-skin", "lee-perry-smith-skin-bounce",
+                                   "lee-perry-smith-short"),
+                      ("full", "gn", "falloff", "gn_falloff", "gn_falloff_views", "views", "gn_views") + BASELINES,
+                      "tiny", "small",
                       "issue 10's findings 2 and 3: the head scan with few frames rendered by worlds that are not "
                       "the paper's model (benchmarks/world.py: Lambertian or Fresnel-transmission diffuse, GGX "
-                      "specular, constant ambient; sensor noise, 8-bit), and a very short capture (6 photos per "
-                      "polarization, no video) in the paper's model; the Adam schedule (`fast`) vs --solver gn, each "
-                      "with and without --fit-diffuse-falloff, beside the baselines (delit albedo, flat normals)",
-                      only={"falloff": ("lee-perry-smith-lambert", "lee-perry-smith-skin"),
-                            "gn_falloff": ("lee-perry-smith-lambert", "lee-perry-smith-skin")}),
+                      "specular, constant ambient; the latter also with one bounce of interreflection, "
+                      "benchmarks/bounce.py; sensor noise, 8-bit), and a very short capture (6 photos per "
+                      "polarization, no video) in the paper's model; the Adam schedule (`fast`) vs --solver gn, "
+                      "with and without --fit-diffuse-falloff and --normal-min-views 3, beside the baselines (delit "
+                      "albedo, flat normals)",
+                      only={"gn": ("lee-perry-smith-lambert", "lee-perry-smith-skin", "lee-perry-smith-short"),
+                            "falloff": ("lee-perry-smith-lambert", "lee-perry-smith-skin"),
+                            "gn_falloff": ("lee-perry-smith-lambert", "lee-perry-smith-skin",
+                                           "lee-perry-smith-skin-bounce"),
+                            "gn_falloff_views": ("lee-perry-smith-lambert", "lee-perry-smith-skin",
+                                                 "lee-perry-smith-skin-bounce"),
+                            "views": ("lee-perry-smith-short",), "gn_views": ("lee-perry-smith-short",)}),
     "calibration": Suite("calibration", ("synthetic-clean", "synthetic-jitter"),
                          ("full", "no_attenuation", "calibrated_attenuation", "fit_exposure_wb"), "tiny", "small",
                          "tiny synthetic capture (quick-suite schedule): M recovered by `calibrate flash` vs the true "
