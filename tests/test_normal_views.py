@@ -63,7 +63,7 @@ def test_a_run_whose_texels_all_have_too_few_views_keeps_the_flat_normal_map(syn
 def test_a_two_frame_capture_with_normal_min_views_keeps_flat_normals_and_says_so(synthetic_tiny_capture, tmp_path):
     """Two training frames per polarization and --normal-min-views 3: every seen texel has too few views,
     so metrics.json gives share_normal_fixed 1, the warning names the option instead of warning of a bad
-    normal map, and the map is flat (1e-6)."""
+    normal map, and the map is flat (1e-6); textures/views.exr counts at most the two frames a texel."""
     from polarface.config import make_config
     from polarface.io.run_metrics import RunMetrics
     from polarface.jobs.reconstruct import reconstruct
@@ -79,3 +79,7 @@ def test_a_two_frame_capture_with_normal_min_views_keeps_flat_normals_and_says_s
     assert any("--normal-min-views" in w and "may be worse" not in w for w in m.warnings), m.warnings
     n = read_run_dir(tmp_path / "run").textures["normal"]
     assert float(np.abs(n - np.array([0.0, 0.0, 1.0], dtype=n.dtype)).max()) < 1e-6
+    from polarface.io.images import read_image
+
+    views = read_image(tmp_path / "run" / "textures" / "views.exr").pixels[..., 0]  # frames per texel
+    assert views.shape == (64, 64) and views.max() <= 2 and (views > 0).any()
