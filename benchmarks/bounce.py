@@ -25,7 +25,7 @@ import math
 import numpy as np
 import torch
 
-from polarface.geometry.gbuffer import MeshTensors
+from polarface.geometry.gbuffer import MeshTensors, corner_weights, interpolate
 from polarface.geometry.mesh import Mesh
 from polarface.geometry.raycast import EmbreeCaster
 from polarface.textures.sampling import sample_bilinear
@@ -77,12 +77,10 @@ class OneBounce:
             idx, dh = idx[hit], d[idx][hit]
             if len(idx) == 0:
                 continue
-            tri = torch.as_tensor(hits.tri[hits.hit])
-            b1 = torch.as_tensor(hits.b1[hits.hit])[:, None]
-            b2 = torch.as_tensor(hits.b2[hits.hit])[:, None]
-            f = self.mesh_t.faces[tri]
+            f = self.mesh_t.faces[torch.as_tensor(hits.tri[hits.hit])]
+            w = corner_weights(torch.as_tensor(hits.b1[hits.hit]), torch.as_tensor(hits.b2[hits.hit]))
             m = self.mesh_t
-            y, n_y, uv_y = (_interp(a, f, b1, b2) for a in (m.positions, m.normals, m.uvs))
+            y, n_y, uv_y = (interpolate(a, f, w) for a in (m.positions, m.normals, m.uvs))
             n_y = unit(n_y)
             cos_o_y = -(n_y * dh).sum(-1, keepdim=True)  # toward x
             to_l = light_position[idx] - y
@@ -103,11 +101,6 @@ class OneBounce:
             ci_x = (n[idx] * dh).sum(-1, keepdim=True)
             total.index_add_(0, idx, diffuse(k_x[idx], ci_x, co[idx]) * l1)
         return total * (math.pi / K)
-
-
-def _interp(a: torch.Tensor, f: torch.Tensor, b1: torch.Tensor, b2: torch.Tensor) -> torch.Tensor:
-    """Per-vertex values a (V,C) at the hits of faces f (M,3), barycentrics b1, b2 (M,1) (raycast.py's convention)."""
-    return a[f[:, 0]] * (1 - b1 - b2) + a[f[:, 1]] * b1 + a[f[:, 2]] * b2
 
 
 def _basis(n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -92,17 +92,28 @@ class GBuffer:
 GBUFFER_BYTES_PER_RECORD = 4 * 24 + 1 + 8 + 8  # float32 fields + parallel + pixel + frame
 
 
+def corner_weights(b1: torch.Tensor, b2: torch.Tensor) -> torch.Tensor:
+    """(N,3,1) weights of a triangle's corners at barycentrics b1, b2 ((N,); raycast.py's convention:
+    the point is (1 − b1 − b2) v0 + b1 v1 + b2 v2)."""
+    return torch.stack([1.0 - b1 - b2, b1, b2], dim=-1)[..., None]
+
+
+def interpolate(attr: torch.Tensor, faces: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Per-vertex values attr (V,C) at points on `faces` ((N,3) vertex indices) with corner weights w."""
+    return (attr[faces] * w).sum(dim=1)
+
+
 def decode(records: Records, mesh: MeshTensors, frames: FrameTable) -> GBuffer:
     """Records (on the mesh's device) -> G-buffer in the mesh tensors' dtype."""
     dtype = mesh.positions.dtype
     tri = records.tri.long()
     frame = records.frame_ids()
     b1, b2 = records.barycentrics(dtype)
-    w = torch.stack([1.0 - b1 - b2, b1, b2], dim=-1)[..., None]  # (N,3,1)
+    w = corner_weights(b1, b2)
     f = mesh.faces[tri]  # (N,3)
 
     def interp(attr):
-        return (attr[f] * w).sum(dim=1)
+        return interpolate(attr, f, w)
 
     pos = interp(mesh.positions)
     normal = unit(interp(mesh.normals))

@@ -312,15 +312,18 @@ def solve_step(eq: NormalEquations, layout: Layout, lam: float, cover: torch.Ten
         H = torch.zeros(len(idx), P, P, dtype=torch.float64, device=dev)
         H[:, iu0, iu1] = cols[:, :layout.n_sym]
         H[:, iu1, iu0] = cols[:, :layout.n_sym]
-        g = cols[:, layout.n_sym:layout.n_sym + P].clone()
-        C = cols[:, layout.n_sym + P:].reshape(len(idx), P, G).clone() if G else None
+        g = cols[:, layout.n_sym:layout.n_sym + P]  # cols is this chunk's own copy: _fix_rows may edit in place
+        C = cols[:, layout.n_sym + P:].reshape(len(idx), P, G) if G else None
         d = torch.diagonal(H, dim1=1, dim2=2)
-        free = torch.ones_like(d, dtype=torch.bool)
+        free = None
         if normal_free is not None and "normal" in layout.map_slices:
+            free = torch.ones_like(d, dtype=torch.bool)
             free[:, layout.map_slices["normal"]] = normal_free.reshape(-1)[idx, None]
-        mu = 1e-6 * (d * free).sum(1, keepdim=True) / free.sum(1, keepdim=True) + 1e-12
+            mu = 1e-6 * (d * free).sum(1, keepdim=True) / free.sum(1, keepdim=True) + 1e-12  # the free diagonal's
+        else:
+            mu = 1e-6 * d.mean(1, keepdim=True) + 1e-12
         H = H + torch.diag_embed(lam * d + mu)
-        if not bool(free.all()):
+        if free is not None and not bool(free.all()):
             _fix_rows(H, g, C, ~free)
         L, info = torch.linalg.cholesky_ex(H)
         if bool((info > 0).any()):  # not positive definite in rounding: more damping there
