@@ -36,7 +36,8 @@ from polarface.shading.light import light_rgb
 
 REPO = Path(__file__).resolve().parents[1]
 BACKENDS = ("reference", "fast")
-RUN_VARIANTS = {"reference": {}, "fast": {"backend": "fast"}, "gn": {"solver": "gn"}}  # whole runs
+RUN_VARIANTS = {"reference": {}, "fast": {"backend": "fast"}, "gn": {"solver": "gn"},
+                "gn_fast": {"solver": "gn", "backend": "fast"}}  # whole runs
 
 
 def _cpu_seconds() -> float:
@@ -110,34 +111,41 @@ def iteration_rates(capture: str, preset: str, device: str, iterations: int, cac
                          "bytes_per_record_decoded": GBUFFER_BYTES_PER_RECORD,
                          "touched_texels": int(data.touched.sum()), "texels": res * res,
                          "first_losses": losses[b]})
-        rows.append(_gn_pass_rate(phase, data, mesh, frames, light, cfg0, res, fresh, iterations))
+        for b in BACKENDS:
+            rows.append(_gn_pass_rate(phase, data, mesh, frames, light, cfg0, res, fresh, iterations, b))
         del data, rec
     return rows
 
 
-def _gn_pass_rate(phase, data, mesh, frames, light, cfg0, res, fresh, iterations: int) -> dict:
+def _gn_pass_rate(phase, data, mesh, frames, light, cfg0, res, fresh, iterations: int, backend: str) -> dict:
     """One Gauss-Newton iteration from the initial maps: the normal equations over every record of the
-    level and the per-texel solve (median of min(iterations, 3))."""
+    level (by `backend`: autograd, or the fused kernel) and the per-texel solve (median of min(iterations,
+    3), after one warm-up pass that compiles the kernel)."""
     from dataclasses import replace
 
     from polarface.geometry.gbuffer import GBUFFER_BYTES_PER_RECORD
     from polarface.geometry.records import RECORD_DTYPE
     from polarface.optim import gauss_newton as gn
 
-    cfg = replace(cfg0, solver="gn")
+    from polarface.optim.batch_loss import resolve_backend
+
+    cfg = replace(cfg0, solver="gn", backend=backend)
     layout = gn.Layout(phase.trainable)
     times, losses = [], []
+    gn.normal_equations(fresh(cfg), phase, lambda: gn._record_chunks(data, mesh, frames), light, cfg, res, None)
     for _ in range(min(iterations, 3)):
         v = fresh(cfg)
         t, c = time.perf_counter(), _cpu_seconds()
         eq = gn.normal_equations(v, phase, lambda: gn._record_chunks(data, mesh, frames), light, cfg, res, None)
-        gn.solve_step(eq, layout, gn.LAMBDA0, data.touched)
+        gn.solve_step(eq, layout, gn.LAMBDA0, data.touched, fused=gn.uses_fused(cfg, cfg.device))
         times.append((time.perf_counter() - t, _cpu_seconds() - c))
         losses.append(eq.loss)
     wall = statistics.median(w for w, _ in times)
     cpu = statistics.median(c for _, c in times)
     n = len(data.records)
-    return {"phase": phase.name, "resolution": res, "backend": "gn", "backend_run": "gn",
+    name = "gn" if backend == "reference" else "gn_" + backend
+    return {"phase": phase.name, "resolution": res, "backend": name,
+            "backend_run": name if resolve_backend(backend, cfg.device) == backend else "gn",
             "iterations": len(times), "records_kept": n, "frames_kept": len(data.frame_ids),
             "records_per_iteration": n, "ms_per_iteration_wall": 1e3 * wall, "ms_per_iteration_cpu": 1e3 * cpu,
             "ms_per_iteration_cpu_min": 1e3 * min(c for _, c in times), "records_per_cpu_second": n / max(cpu, 1e-9),

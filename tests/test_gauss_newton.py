@@ -185,17 +185,22 @@ def test_damped_step_lowers_the_loss(step):
 
 
 @pytest.mark.slow
-def test_gn_run_resumes_exactly_from_a_mid_level_checkpoint(synthetic_tiny_capture, tmp_path):
-    """--solver gn on the tiny capture: every level's loss only falls (rejected steps are undone), and a
-    run killed mid-level after a checkpoint resumes to bit-identical maps and α."""
+@pytest.mark.parametrize("backend", ["reference", "fast"])
+def test_gn_run_resumes_exactly_from_a_mid_level_checkpoint(synthetic_tiny_capture, tmp_path, backend):
+    """--solver gn on the tiny capture, with the autograd sums and with the fused kernels: every level's
+    loss only falls (rejected steps are undone), and a run killed mid-level after a checkpoint resumes to
+    bit-identical maps and α."""
     import numpy as np
+
+    if backend == "fast":
+        pytest.importorskip("numba")
 
     from polarface.jobs.reconstruct import reconstruct
     from polarface.optim.fit import FitInterrupted
     from polarface.rundir import read_run_dir
 
     cfg = make_config("smoke", resolution=64, levels=(16, 32, 64), solver="gn", gn_iterations=6,
-                      checkpoint_minutes=0.0)
+                      checkpoint_minutes=0.0, backend=backend)
     full = tmp_path / "full"
     m = reconstruct(synthetic_tiny_capture, full, cfg, progress=False)
     for step in m.steps:

@@ -62,6 +62,17 @@ def batch_loss(textures: TextureSet, gb: GBuffer, material: Material, lighting: 
     if filtering not in ("bilinear", "trilinear"):
         raise ValueError(f"filtering must be 'bilinear' or 'trilinear', not {filtering!r}")
     trilinear = filtering == "trilinear"
+    flats, layouts = map_pyramids(textures, gb, trilinear)
+    alpha = material.roughness_blend
+    alpha = alpha if isinstance(alpha, torch.Tensor) else torch.tensor(float(alpha), dtype=flats[0].dtype)
+    ctx = _Batch(gb, w, material, lighting, layouts, trilinear)
+    return _FusedL1.apply(ctx, *flats, alpha, lighting.diffuse_scale_parallel)
+
+
+def map_pyramids(textures: TextureSet, gb: GBuffer, trilinear: bool) -> tuple[list[torch.Tensor], list[tuple]]:
+    """Every map's mip pyramid flattened (level after level, each (C, h, w) row-major) as deep as the
+    lookups of `gb` reach (as `sample_trilinear` builds it), and its layout (level offsets, heights,
+    widths) — the form the fused kernels read maps in."""
     flats, layouts = [], []
     for tex in textures.maps().values():
         n_levels = 1
@@ -73,25 +84,27 @@ def batch_loss(textures: TextureSet, gb: GBuffer, material: Material, lighting: 
         off = np.cumsum([0] + [tex.shape[0] * h * w_ for h, w_ in sizes[:-1]]).astype(np.int64)
         flats.append(torch.cat([p.reshape(-1) for p in pyr]) if len(pyr) > 1 else tex.reshape(-1))
         layouts.append((off, np.array([h for h, _ in sizes], np.int64), np.array([w_ for _, w_ in sizes], np.int64)))
-    alpha = material.roughness_blend
-    alpha = alpha if isinstance(alpha, torch.Tensor) else torch.tensor(float(alpha), dtype=flats[0].dtype)
-    ctx = _Batch(gb, w, material, lighting, layouts, trilinear)
-    return _FusedL1.apply(ctx, *flats, alpha, lighting.diffuse_scale_parallel)
+    return flats, layouts
+
+
+def record_arrays(gb: GBuffer, w: torch.Tensor) -> tuple[np.ndarray, ...]:
+    """The G-buffer fields the fused kernels read, and the records' weights W, as contiguous numpy arrays."""
+    def a(t, shape=None):
+        x = t.detach().cpu()
+        x = x.reshape(shape) if shape is not None else x
+        return np.ascontiguousarray(x.numpy())
+
+    return (a(gb.uv), a(gb.normal), a(gb.tangent), a(gb.tangent_sign, -1), a(gb.w_i), a(gb.w_o),
+            a(gb.light_dist, -1), a(gb.log2_footprint), a(gb.exposure_atten, -1), a(gb.parallel),
+            a(gb.target), a(w, -1))
 
 
 class _Batch:
     """The non-differentiable inputs of one fused call, as numpy arrays."""
 
     def __init__(self, gb: GBuffer, w: torch.Tensor, material: Material, lighting: Lighting, layouts, trilinear):
-        def a(t, shape=None):
-            x = t.detach().cpu()
-            x = x.reshape(shape) if shape is not None else x
-            return np.ascontiguousarray(x.numpy())
-
-        self.records = (a(gb.uv), a(gb.normal), a(gb.tangent), a(gb.tangent_sign, -1), a(gb.w_i), a(gb.w_o),
-                        a(gb.light_dist, -1), a(gb.log2_footprint), a(gb.exposure_atten, -1), a(gb.parallel),
-                        a(gb.target), a(w, -1))
-        self.light = a(lighting.light_rgb).astype(np.float64)
+        self.records = record_arrays(gb, w)
+        self.light = np.ascontiguousarray(lighting.light_rgb.detach().cpu().numpy()).astype(np.float64)
         self.material = material
         self.layouts = layouts
         self.trilinear = trilinear

@@ -99,25 +99,63 @@ def _pow(x, p, p_int):
 
 
 @njit(cache=True)
-def fused_l1_loss(
-    kd, kd_off, kd_h, kd_w, ks, ks_off, ks_h, ks_w, nm, nm_off, nm_h, nm_w, ka, ka_off, ka_h, ka_w,
+def _normal_vjp(g_phd, g_pha, g_phs, g_irr, phd_i, phd_o, pha_i, pha_o, phs_i, phs_o, phs_h, e, dcpos,
+                ix, iy, iz, ox, oy, oz, hx, hy, hz, sx, sy, sz, ilq, tx, ty, tz, bx, by, bz, nx, ny, nz,
+                mh0, mh1, mh2, ilm):
+    """The derivative with respect to the looked-up normal-map value m (3) of a function of the record's
+    shading whose derivatives in phd, pha, phs and the irradiance are g_*: the chain rule through the
+    cosines, s = q/|q|, q = mh0 t + mh1 b + mh2 n and mh = m/|m|."""
+    g_ci = g_phd * phd_i + g_pha * pha_i + g_phs * phs_i + g_irr * e * dcpos
+    g_co = g_phd * phd_o + g_pha * pha_o + g_phs * phs_o
+    g_nh = g_phs * phs_h
+    gsx = g_ci * ix + g_co * ox + g_nh * hx
+    gsy = g_ci * iy + g_co * oy + g_nh * hy
+    gsz = g_ci * iz + g_co * oz + g_nh * hz
+    d = sx * gsx + sy * gsy + sz * gsz
+    gqx, gqy, gqz = (gsx - sx * d) * ilq, (gsy - sy * d) * ilq, (gsz - sz * d) * ilq
+    gm0 = gqx * tx + gqy * ty + gqz * tz
+    gm1 = gqx * bx + gqy * by + gqz * bz
+    gm2 = gqx * nx + gqy * ny + gqz * nz
+    d = mh0 * gm0 + mh1 * gm1 + mh2 * gm2
+    return (gm0 - mh0 * d) * ilm, (gm1 - mh1 * d) * ilm, (gm2 - mh2 * d) * ilm
+
+
+def lobe_constants(p1: float, p2: float, normalized: bool) -> tuple[float, float, int, int]:
+    """c1, c2 (the lobes' normalization) and p1, p2 as integers for `_pow` (-1: not a small integer)."""
+    c1 = (p1 + 2.0) / (2.0 * math.pi) if normalized else 1.0
+    c2 = (p2 + 2.0) / (2.0 * math.pi) if normalized else 1.0
+    p1i = int(p1) if p1 == math.floor(p1) and 0.0 < p1 <= 1024.0 else -1
+    p2i = int(p2) if p2 == math.floor(p2) and 0.0 < p2 <= 1024.0 else -1
+    return c1, c2, p1i, p2i
+
+
+# The columns of a record's full Jacobian (`gn_sums`): the looked-up k_d (3), k_s, m (3), k_a (3), then
+# the globals α, the parallel diffuse scale (3) and the diffuse Lambert blend β.
+JACOBIAN_COLUMNS = {"diffuse_albedo": 0, "specular_gain": 3, "normal": 4, "ambient": 7,
+                    "roughness_blend": 10, "diffuse_scale_parallel": 11, "diffuse_lambert_blend": 14}
+_K = 15
+
+
+@njit(cache=True)
+def _records_pass(
+    mode, kd, kd_off, kd_h, kd_w, ks, ks_off, ks_h, ks_w, nm, nm_off, nm_h, nm_w, ka, ka_off, ka_h, ka_w,
     uv, geo_n, tangent, sign, w_i, w_o, dist, l2f, scale, parallel, target, weight,
-    light, s_par, alpha, p1, p2, normalized, f0, use_fresnel, trilinear, norm_count,
-    g_kd, g_ks, g_nm, g_ka, g_glob, need_kd, need_ks, need_nm, need_ka,
+    light, s_par, alpha, p1, p2, c1, c2, p1i, p2i, f0, use_fresnel, beta, trilinear, norm_count,
+    g_kd, g_ks, g_nm, g_ka, g_glob, need_kd, need_ks, need_nm, need_ka, cols, E, J,
 ):
-    """Sum over records and channels of |W (value − target)| / norm_count (the reference's mean when
-    norm_count = 3 N); gradients are added into g_kd, g_ks, g_nm, g_ka (pyramid layouts) and
-    g_glob = [dL/dα, dL/ds_r, dL/ds_g, dL/ds_b]. Returns the loss (float64)."""
+    """One pass over the records, forward (textures → shading normal → eqs. 2–5 → irradiance → the
+    weighted residual) written once for both uses: mode 0, the L1 loss's analytic backward
+    (`fused_l1_loss`); mode 1, each record's residual into E (N,3) and its Jacobian in the columns
+    `cols` (indices into `JACOBIAN_COLUMNS`' order) into J (N,3,len(cols)) (`gn_sums`).
+    Returns Σ|res| (float64)."""
     n_rec = uv.shape[0]
     nt = 8 if trilinear else 4
     idx = np.empty((4, 8), np.int64)
     wts = np.empty((4, 8), np.float64)
     pl = np.empty((4, 8), np.int64)
-    c1 = (p1 + 2.0) / (2.0 * math.pi) if normalized else 1.0
-    c2 = (p2 + 2.0) / (2.0 * math.pi) if normalized else 1.0
     inv_n = 1.0 / norm_count
-    p1i = int(p1) if p1 == math.floor(p1) and 0.0 < p1 <= 1024.0 else -1
-    p2i = int(p2) if p2 == math.floor(p2) and 0.0 < p2 <= 1024.0 else -1
+    nc = cols.shape[0]
+    jf = np.zeros(_K, np.float64)
     loss = 0.0
     for r in range(n_rec):
         u = uv[r, 0]
@@ -190,6 +228,7 @@ def fused_l1_loss(
         phd = 0.0
         phd_i = 0.0
         phd_o = 0.0
+        phd_b = 0.0
         pha = 0.0
         pha_i = 0.0
         pha_o = 0.0
@@ -198,9 +237,11 @@ def fused_l1_loss(
                 ai, dai = _as(cci)
                 ao, dao = _as(cco)
                 k = _AS_NORM * (1.0 - f0)
-                phd = k * ai * ao
-                phd_i = k * dai * ao * dci
-                phd_o = k * ai * dao * dco
+                # f_d = (1 − β) eq. (4) + β k_d/π (`Material.diffuse_lambert_blend`); phd_b = d phd / dβ
+                phd_b = 1.0 / math.pi - k * ai * ao
+                phd = (1.0 - beta) * k * ai * ao + beta / math.pi
+                phd_i = (1.0 - beta) * k * dai * ao * dci
+                phd_o = (1.0 - beta) * k * ai * dao * dco
                 pha = 1.0 - (1.0 - f0) * ai * ao
                 pha_i = -(1.0 - f0) * dai * ao * dci
                 pha_o = -(1.0 - f0) * ai * dao * dco
@@ -285,6 +326,30 @@ def fused_l1_loss(
         res1 = wr * (light[1] * irr * f_1 - target[r, 1])
         res2 = wr * (light[2] * irr * f_2 - target[r, 2])
         loss += abs(res0) + abs(res1) + abs(res2)
+        if mode == 1:
+            for c in range(3):
+                fc = f_0 if c == 0 else (f_1 if c == 1 else f_2)
+                kdc = kd0 if c == 0 else (kd1 if c == 1 else kd2)
+                kac = ka0 if c == 0 else (ka1 if c == 1 else ka2)
+                dsc = ds0 if c == 0 else (ds1 if c == 1 else ds2)
+                E[r, c] = res0 if c == 0 else (res1 if c == 1 else res2)
+                a = wr * light[c] * irr  # d res_c / d f_c
+                for k in range(_K):
+                    jf[k] = 0.0
+                jf[c] = a * dsc * phd
+                jf[3] = a * phs
+                jf[7 + c] = a * pha
+                if par:
+                    jf[10] = a * ksv * phs_a
+                    jf[11 + c] = a * kdc * phd
+                jf[14] = a * dsc * kdc * phd_b
+                jf[4], jf[5], jf[6] = _normal_vjp(
+                    a * dsc * kdc, a * kac, a * ksv, wr * light[c] * fc, phd_i, phd_o, pha_i, pha_o, phs_i, phs_o,
+                    phs_h, e, dcpos, ix, iy, iz, ox, oy, oz, hx, hy, hz, sx, sy, sz, ilq, tx, ty, tz, bx, by, bz,
+                    nx, ny, nz, mh0, mh1, mh2, ilm)
+                for q in range(nc):
+                    J[r, c, q] = jf[cols[q]]
+            continue
         # --- backward: dL/dvalue_c = W sign(res_c) / norm_count
         gv0 = wr * ((res0 > 0.0) - (res0 < 0.0)) * inv_n
         gv1 = wr * ((res1 > 0.0) - (res1 < 0.0)) * inv_n
@@ -299,9 +364,6 @@ def fused_l1_loss(
             g_glob[2] += gf1 * kd1 * phd
             g_glob[3] += gf2 * kd2 * phd
             g_glob[0] += gfs * ksv * phs_a
-        g_phd = gf0 * ds0 * kd0 + gf1 * ds1 * kd1 + gf2 * ds2 * kd2
-        g_pha = gf0 * ka0 + gf1 * ka1 + gf2 * ka2
-        g_phs = gfs * ksv
         if need_kd:
             a0 = gf0 * ds0 * phd
             a1 = gf1 * ds1 * phd
@@ -329,24 +391,10 @@ def fused_l1_loss(
                 g_ka[i + p] += wj * a1
                 g_ka[i + 2 * p] += wj * a2
         if need_nm:
-            g_ci = g_phd * phd_i + g_pha * pha_i + g_phs * phs_i + g_irr * e * dcpos
-            g_co = g_phd * phd_o + g_pha * pha_o + g_phs * phs_o
-            g_nh = g_phs * phs_h
-            gsx = g_ci * ix + g_co * ox + g_nh * hx
-            gsy = g_ci * iy + g_co * oy + g_nh * hy
-            gsz = g_ci * iz + g_co * oz + g_nh * hz
-            # shading normal s = q / |q|
-            d = sx * gsx + sy * gsy + sz * gsz
-            gqx, gqy, gqz = (gsx - sx * d) * ilq, (gsy - sy * d) * ilq, (gsz - sz * d) * ilq
-            # q = mh0 t + mh1 b + mh2 n
-            gm0 = gqx * tx + gqy * ty + gqz * tz
-            gm1 = gqx * bx + gqy * by + gqz * bz
-            gm2 = gqx * nx + gqy * ny + gqz * nz
-            # mh = m / |m|
-            d = mh0 * gm0 + mh1 * gm1 + mh2 * gm2
-            a0 = (gm0 - mh0 * d) * ilm
-            a1 = (gm1 - mh1 * d) * ilm
-            a2 = (gm2 - mh2 * d) * ilm
+            a0, a1, a2 = _normal_vjp(
+                gf0 * ds0 * kd0 + gf1 * ds1 * kd1 + gf2 * ds2 * kd2, gf0 * ka0 + gf1 * ka1 + gf2 * ka2, gfs * ksv,
+                g_irr, phd_i, phd_o, pha_i, pha_o, phs_i, phs_o, phs_h, e, dcpos, ix, iy, iz, ox, oy, oz, hx, hy,
+                hz, sx, sy, sz, ilq, tx, ty, tz, bx, by, bz, nx, ny, nz, mh0, mh1, mh2, ilm)
             for j in range(nt):
                 i = idx[2, j]
                 p = pl[2, j]
@@ -355,3 +403,90 @@ def fused_l1_loss(
                 g_nm[i + p] += wj * a1
                 g_nm[i + 2 * p] += wj * a2
     return loss * inv_n
+
+
+def fused_l1_loss(kd, kd_off, kd_h, kd_w, ks, ks_off, ks_h, ks_w, nm, nm_off, nm_h, nm_w, ka, ka_off, ka_h, ka_w,
+                  uv, geo_n, tangent, sign, w_i, w_o, dist, l2f, scale, parallel, target, weight, light, s_par,
+                  alpha, p1, p2, normalized, f0, use_fresnel, trilinear, norm_count,
+                  g_kd, g_ks, g_nm, g_ka, g_glob, need_kd, need_ks, need_nm, need_ka):
+    """Sum over records and channels of |W (value − target)| / norm_count (the reference's mean when
+    norm_count = 3 N); gradients are added into g_kd, g_ks, g_nm, g_ka (pyramid layouts) and
+    g_glob = [dL/dα, dL/ds_r, dL/ds_g, dL/ds_b]. Returns the loss (float64)."""
+    none = np.zeros(0, np.int64)
+    return _records_pass(0, kd, kd_off, kd_h, kd_w, ks, ks_off, ks_h, ks_w, nm, nm_off, nm_h, nm_w, ka, ka_off, ka_h,
+                         ka_w, uv, geo_n, tangent, sign, w_i, w_o, dist, l2f, scale, parallel, target, weight, light,
+                         s_par, alpha, p1, p2, *lobe_constants(p1, p2, normalized), f0, use_fresnel, 0.0, trilinear,
+                         norm_count, g_kd, g_ks, g_nm, g_ka, g_glob, need_kd, need_ks, need_nm, need_ka, none,
+                         np.zeros((0, 3)), np.zeros((0, 3, 0)))
+
+
+def gn_sums(maps_and_records: tuple, light, s_par, alpha, p1, p2, normalized, f0, use_fresnel, beta, trilinear,
+            cols: np.ndarray, n_maps: int, floor: float, floor_frac: float, acc: np.ndarray, n_channels: int,
+            acc_off: np.ndarray, acc_res: np.ndarray, h_gg: np.ndarray, g_g: np.ndarray) -> tuple[float, float]:
+    """The IRLS Gauss-Newton sums of a chunk of records (`gauss_newton.normal_equations`, steps 1-3).
+    `maps_and_records`: the 16 map-layout and 12 record arrays of `fused_l1_loss`, in its order; β the
+    diffuse Lambert blend (`Material.diffuse_lambert_blend`, which `fused_l1_loss` has not). Per record
+    the weighted residual e (3) and its Jacobian J in the columns `cols` (the first `n_maps` the trainable
+    maps' P looked-up values, the rest the G globals; `JACOBIAN_COLUMNS`), ω = 1/max(|e|, δ) (δ = `floor`,
+    or `floor_frac` × the chunk's mean |e| when `floor` < 0), then [packed upper triangle of Jᵀ ω J over
+    the map columns, Jᵀ ω e, Jᵀ ω J_g row-major] added onto the record's lookup taps in `acc`, a
+    texel-major pyramid (channel c of texel t of level k at (acc_off[k] + t) · n_channels + c; level k
+    is acc_res[k]²; trilinear between levels or bilinear at level 0, as the maps' lookups), and J_gᵀ ω J_g,
+    J_gᵀ ω e into h_gg, g_g (float64). Returns (Σ|e|, the δ used)."""
+    n = maps_and_records[16].shape[0]
+    E = np.empty((n, 3), np.float64)
+    J = np.empty((n, 3, len(cols)), np.float64)
+    zero = np.zeros(1, np.float64)
+    total = _records_pass(1, *maps_and_records, light, s_par, alpha, p1, p2, *lobe_constants(p1, p2, normalized),
+                          f0, use_fresnel, beta, trilinear, 1.0, zero, zero, zero, zero, zero, False, False, False, False,
+                          cols, E, J)
+    delta = floor if floor >= 0.0 else floor_frac * total / max(3 * n, 1)
+    delta = max(delta, 1e-12)
+    uv, l2f = maps_and_records[16], maps_and_records[23]
+    _gn_accumulate(E, J, n_maps, delta, uv, l2f, trilinear, acc, n_channels, acc_off, acc_res, h_gg, g_g)
+    return total, delta
+
+
+@njit(cache=True, error_model="numpy")
+def _gn_accumulate(E, J, P, delta, uv, l2f, trilinear, acc, C, acc_off, acc_res, h_gg, g_g):
+    """`gn_sums`' second half: the per-record sums and their scatter onto the taps."""
+    n_rec = E.shape[0]
+    nc = J.shape[2]
+    G = nc - P
+    nt = 8 if trilinear else 4
+    idx = np.empty((1, 8), np.int64)
+    wts = np.empty((1, 8), np.float64)
+    pl = np.empty((1, 8), np.int64)
+    vals = np.empty(C, np.float64)
+    for r in range(n_rec):
+        for q in range(C):
+            vals[q] = 0.0
+        for c in range(3):
+            ec = E[r, c]
+            om = 1.0 / max(abs(ec), delta)
+            o = 0
+            for p in range(P):
+                wp = om * J[r, c, p]
+                for q in range(p, P):
+                    vals[o] += wp * J[r, c, q]
+                    o += 1
+            for p in range(P):
+                vals[o + p] += om * J[r, c, p] * ec
+            o += P
+            for p in range(P):
+                wp = om * J[r, c, p]
+                for g in range(G):
+                    vals[o + p * G + g] += wp * J[r, c, P + g]
+            for g in range(G):
+                wg = om * J[r, c, P + g]
+                for h in range(G):
+                    h_gg[g, h] += wg * J[r, c, P + h]
+                g_g[g] += wg * ec
+        _taps(uv[r, 0], uv[r, 1], l2f[r], acc_off, acc_res, acc_res, trilinear, idx, wts, pl, 0)
+        for j in range(nt):
+            wj = wts[0, j]
+            if wj == 0.0:
+                continue
+            base = idx[0, j] * C
+            for q in range(C):
+                acc[base + q] += wj * vals[q]

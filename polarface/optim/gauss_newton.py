@@ -31,6 +31,7 @@ import math
 import time
 from collections.abc import Callable, Iterable
 
+import numpy as np
 import torch
 
 from polarface.config import FitConfig
@@ -215,8 +216,13 @@ def normal_equations(variables: FitVariables, phase: Phase, chunks: Callable[[],
     g_g = torch.zeros(G, dtype=torch.float64, device=dev)
     iu0, iu1 = layout.triu[0].to(dev), layout.triu[1].to(dev)
     tex = variables.textures()
+    fused = _FusedSums.for_pass(variables, layout, cfg, resolution, adjoint, light_rgb)
     total, n_vals = 0.0, 0
     for gb in chunks():
+        if fused is not None and fused.takes(gb):
+            total += fused.add(gb, tex, irls_floor)
+            n_vals += 3 * len(gb)
+            continue
         with torch.no_grad():
             samples = sample_textures(tex, gb, cfg.filtering)
         with torch.enable_grad():
@@ -245,6 +251,8 @@ def normal_equations(variables: FitVariables, phase: Phase, chunks: Callable[[],
             g_g += (wJg * e[:, :, None]).sum((0, 1)).double()
         level = mip_level(gb.log2_footprint, resolution) if cfg.filtering == "trilinear" else None
         adjoint.add(torch.cat(per_record, 1), gb.uv, level)
+    if fused is not None:
+        fused.finish(h_gg, g_g)
     acc = adjoint.total()
     scale = 1.0 / max(n_vals, 1)
     acc *= scale
@@ -256,6 +264,96 @@ def normal_equations(variables: FitVariables, phase: Phase, chunks: Callable[[],
     if prior is not None:
         loss += prior.add(acc, layout, variables)
     return NormalEquations(acc, h_gg, g_g, loss, total / max(n_vals, 1), irls_floor)
+
+
+def uses_fused(cfg: FitConfig, device: torch.device | str) -> bool:
+    """`--backend fast` on the CPU with numba: the passes' sums (`_FusedSums`) and the texels' solves
+    (`texel_solve`) by the numba kernels."""
+    from polarface.optim.batch_loss import resolve_backend
+
+    return resolve_backend(cfg.backend, device) == "fast"
+
+
+class _FusedSums:
+    """`normal_equations`' per-chunk sums by the fused kernel (`fused_kernel.gn_sums`, `--backend fast`):
+    the same residual, Jacobian, IRLS weights, per-record sums and lookup adjoint as the autograd path,
+    written straight onto the adjoint's pyramid levels (views of one buffer), one record at a time.
+    Taken where the fast backend runs (CPU, numba) and the model is the kernel's (no per-frame gain: `gn`
+    does not fit them); a chunk whose pyramid does not halve exactly takes the autograd path."""
+
+    def __init__(self, layout: Layout, cfg: FitConfig, resolution: int, adjoint: LookupAdjoint,
+                 variables: FitVariables, light_rgb: torch.Tensor):
+        from polarface.optim.fused_kernel import JACOBIAN_COLUMNS
+
+        self.layout, self.cfg, self.r = layout, cfg, resolution
+        self.trilinear = cfg.filtering == "trilinear"
+        self.depth = int(math.floor(math.log2(resolution))) + 1 if self.trilinear else 1
+        sizes = [max(1, resolution >> k) for k in range(self.depth)]
+        c = layout.channels
+        self.off = np.cumsum([0] + [q * q for q in sizes[:-1]]).astype(np.int64)
+        self.res = np.array(sizes, np.int64)
+        buf = torch.zeros(int(sum(q * q for q in sizes)) * c, dtype=adjoint.dtype)
+        adjoint.levels = [buf[int(o) * c:(int(o) + q * q) * c].view(q * q, c) for o, q in zip(self.off, sizes)]
+        self.adjoint, self.buf, self.used = adjoint, buf.numpy(), 1
+        self.cols = np.array([JACOBIAN_COLUMNS[k] + i for k in layout.maps + layout.globals
+                              for i in range((TEXTURE_CHANNELS | GLOBAL_CHANNELS)[k])], np.int64)
+        t = variables.tensors
+        self.alpha = float(t["roughness_blend"])
+        self.beta = float(variables.lambert_blend())
+        self.s_par = t["diffuse_scale_parallel"].detach().cpu().double().numpy().reshape(3)
+        self.light = light_rgb.detach().cpu().double().numpy().reshape(3)
+        self.h_gg = np.zeros((layout.G, layout.G), np.float64)
+        self.g_g = np.zeros(layout.G, np.float64)
+
+    @classmethod
+    def for_pass(cls, variables: FitVariables, layout: Layout, cfg: FitConfig, resolution: int,
+                 adjoint: LookupAdjoint, light_rgb: torch.Tensor) -> "_FusedSums | None":
+        if not uses_fused(cfg, adjoint.device or "cpu") or cfg.filtering not in ("bilinear", "trilinear"):
+            return None
+        if variables.tensors.get("frame_gain") is not None:
+            return None
+        return cls(layout, cfg, resolution, adjoint, variables, light_rgb)
+
+    def _levels(self, gb: GBuffer) -> int:
+        """The pyramid depth `LookupAdjoint.add` uses for this chunk."""
+        if not self.trilinear or len(gb) == 0:
+            return 1
+        return min(int(math.ceil(float(mip_level(gb.log2_footprint, self.r).max()))) + 1, self.depth)
+
+    def takes(self, gb: GBuffer) -> bool:
+        n = self._levels(gb)
+        if self.r % (1 << (n - 1)):
+            return False  # LookupAdjoint.add's autograd adjoint: level 0 only
+        self.used = max(self.used, n)  # the levels written, by either path
+        return True
+
+    def add(self, gb: GBuffer, tex, irls_floor: float | None) -> float:
+        """Add the chunk's sums; returns its Σ|e|."""
+        from polarface.optim.batch_loss import map_pyramids, record_arrays
+        from polarface.optim.fused_kernel import gn_sums
+
+        n = self._levels(gb)
+        cfg = self.cfg
+        with torch.no_grad():
+            w = observation_weight(gb.normal, gb.w_o, gb.log2_footprint, self.r, cfg.coarse_to_fine)
+            flats, layouts = map_pyramids(tex, gb, self.trilinear)
+        args = []
+        for flat, (off, hh, ww) in zip(flats, layouts):
+            args += [flat.detach().cpu().numpy(), off, hh, ww]
+        args += list(record_arrays(gb, w))
+        total, _ = gn_sums(tuple(args), self.light, self.s_par, self.alpha, float(cfg.lobe_exponents[0]),
+                           float(cfg.lobe_exponents[1]), bool(cfg.lobes_normalized), float(cfg.f0),
+                           bool(cfg.use_fresnel), self.beta, self.trilinear, self.cols, self.layout.P,
+                           -1.0 if irls_floor is None else float(irls_floor), IRLS_FLOOR, self.buf,
+                           self.layout.channels, self.off[:n], self.res[:n], self.h_gg, self.g_g)
+        return total
+
+    def finish(self, h_gg: torch.Tensor, g_g: torch.Tensor) -> None:
+        """Add the globals' sums; drop the pyramid levels no chunk reached (all zero), as the autograd
+        path never makes them."""
+        h_gg += torch.from_numpy(self.h_gg).to(h_gg.device)
+        g_g += torch.from_numpy(self.g_g).to(g_g.device)
+        del self.adjoint.levels[self.used:]
 
 
 def _add_ambient_regularizer(acc: torch.Tensor, layout: Layout, variables: FitVariables, cfg: FitConfig) -> float:
@@ -290,11 +388,12 @@ def _add_ambient_regularizer(acc: torch.Tensor, layout: Layout, variables: FitVa
 
 
 def solve_step(eq: NormalEquations, layout: Layout, lam: float, cover: torch.Tensor, boost: float = 1.0,
-               normal_free: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+               normal_free: torch.Tensor | None = None, fused: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """The damped step (module docstring, step 4): (P, R, R) for the maps (0 off `cover`) and (G,) for
     the globals; `boost` > 1 lengthens it (over-relaxation, for when the bound is loose). `normal_free`
     ((R,R) bool, `LevelData.normal_free`): where False the normal's step is 0 and the texel's other
-    values take the step of the system without it (its rows and columns dropped)."""
+    values take the step of the system without it (its rows and columns dropped). `fused`: the texels'
+    systems by `texel_solve.solve_texels` (numba, CPU) instead of batched PyTorch calls."""
     P, G = layout.P, layout.G
     R = cover.shape[-1]
     dev = eq.tex.device
@@ -309,6 +408,13 @@ def solve_step(eq: NormalEquations, layout: Layout, lam: float, cover: torch.Ten
     for s in range(0, len(texels), CHUNK_TEXELS):
         idx = texels[s:s + CHUNK_TEXELS]
         cols = flat[idx].double()  # (M, channels)
+        if fused:
+            hg, hc = _solve_texels_fused(cols, layout, lam, normal_free, idx, s_mat, s_rhs)
+            if G:
+                pieces.append((idx, hg, hc))
+            else:
+                step_t[:, idx] = (-hg).T.to(step_t.dtype)
+            continue
         H = torch.zeros(len(idx), P, P, dtype=torch.float64, device=dev)
         H[:, iu0, iu1] = cols[:, :layout.n_sym]
         H[:, iu1, iu0] = cols[:, :layout.n_sym]
@@ -355,6 +461,24 @@ def solve_step(eq: NormalEquations, layout: Layout, lam: float, cover: torch.Ten
         length = step_t[layout.map_slices["normal"]].norm(dim=0)
         step_t *= (MAX_NORMAL_STEP / length.clamp_min(MAX_NORMAL_STEP))[None]
     return step_t.reshape(P, R, R), step_g
+
+
+def _solve_texels_fused(cols: torch.Tensor, layout: Layout, lam: float, normal_free: torch.Tensor | None,
+                        idx: torch.Tensor, s_mat: torch.Tensor, s_rhs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """`solve_step`'s per-chunk solve by `texel_solve.solve_texels`: H̃⁻¹g (M,P) and H̃⁻¹C (M,P,G); s_mat
+    and s_rhs (float64, CPU) updated in place."""
+    from polarface.optim.texel_solve import solve_texels
+
+    P, G, M = layout.P, layout.G, len(idx)
+    use_free = normal_free is not None and "normal" in layout.map_slices
+    free = np.ones((M if use_free else 1, P), np.bool_)
+    if use_free:
+        free[:, layout.map_slices["normal"]] = normal_free.reshape(-1)[idx, None].cpu().numpy()
+    hg = np.empty((M, P), np.float64)
+    hc = np.empty((M, P, G), np.float64)
+    sm, sr = s_mat.numpy(), s_rhs.numpy()  # views: updated in place
+    solve_texels(np.ascontiguousarray(cols.cpu().numpy()), P, G, float(lam), free, use_free, hg, hc, sm, sr)
+    return torch.from_numpy(hg), torch.from_numpy(hc)
 
 
 def _fix_rows(H: torch.Tensor, g: torch.Tensor, C: torch.Tensor | None, fixed: torch.Tensor) -> None:
@@ -417,6 +541,7 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
     chunks = lambda: _record_chunks(data, mesh, frames)  # noqa: E731
     cover = data.touched
     free = data.normal_free(cfg.normal_min_views) if "normal" in phase.trainable else None
+    fused = uses_fused(cfg, cover.device)
     sched = cfg.schedule
     t0 = time.perf_counter()
     last_ckpt = time.monotonic()
@@ -435,7 +560,7 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
     done = converged_gn(state.history, cfg) or len(data.records) == 0
     if best is not None and not done:
         eq = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
-        _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost, free))
+        _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost, free, fused))
         floor = IRLS_FLOOR * eq.mean_abs
     while not done and state.iteration < sched.gn_iterations:
         trial = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
@@ -464,7 +589,7 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
         bar.set_postfix(loss=f"{eq.loss:.6f}", lam=f"{lam:.0e}")
         done = converged_gn(state.history, cfg) or lam >= LAMBDA_MAX
         if not done:
-            _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost, free))
+            _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost, free, fused))
         if stop_check is not None:
             stop_check()
         state.optimizer = None
