@@ -330,6 +330,9 @@ def main(argv=None) -> int:
                     help="--compare: cap on iterations a level in the whole runs (default 0: the preset's schedule)")
     ap.add_argument("--concurrent", action="store_true",
                     help="--compare: run the two whole runs at once (two cores; CPU seconds stay per run)")
+    ap.add_argument("--variants", default=None, metavar="A,B",
+                    help="--compare: the whole runs to make, comma-separated, from "
+                         "reference, fast, gn, gn_fast (default: all)")
     ap.add_argument("--fit-point", default=None, help=argparse.SUPPRESS)  # internal: one fit, JSON on stdout
     a = ap.parse_args(argv)
     if a.fit_point:
@@ -338,8 +341,13 @@ def main(argv=None) -> int:
         return 0
     iterations = a.iterations or (5 if a.quick else 10)
     if a.compare:
-        from benchmarks.speed_compare import compare
+        from benchmarks.speed_compare import RUN_VARIANTS, compare
         from benchmarks.speed_compare import format_markdown as compare_markdown
+
+        variants = tuple(RUN_VARIANTS) if a.variants is None else tuple(v.strip() for v in a.variants.split(","))
+        unknown = [v for v in variants if v not in RUN_VARIANTS]
+        if unknown or not variants:
+            ap.error(f"--variants: expected a comma-separated list of {', '.join(RUN_VARIANTS)}, got {a.variants!r}")
 
         with tempfile.TemporaryDirectory(prefix="pf-speed-cmp-cap-") as tmp:
             capture = a.capture
@@ -348,7 +356,8 @@ def main(argv=None) -> int:
 
                 capture = write_synthetic_capture(Path(tmp) / "capture", a.synth, progress=False)
             res = compare(Path(capture), a.preset, a.device, iterations, a.out, whole=not a.no_runs,
-                          progress=not a.quiet, max_iterations=a.max_iterations, concurrent=a.concurrent)
+                          progress=not a.quiet, max_iterations=a.max_iterations, concurrent=a.concurrent,
+                          variants=variants)
         print(compare_markdown(res))
         return 0
     points = [Point("paper", 4096, 245, (3840, 2160))] if a.paper_only else None

@@ -126,7 +126,6 @@ def _gn_pass_rate(phase, data, mesh, frames, light, cfg0, res, fresh, iterations
     from polarface.geometry.gbuffer import GBUFFER_BYTES_PER_RECORD
     from polarface.geometry.records import RECORD_DTYPE
     from polarface.optim import gauss_newton as gn
-
     from polarface.optim.batch_loss import resolve_backend
 
     cfg = replace(cfg0, solver="gn", backend=backend)
@@ -207,9 +206,10 @@ def _subprocess(kind: str, payload: dict) -> dict:
 
 
 def compare(capture: Path, preset: str, device: str, iterations: int, out: Path, whole: bool = True,
-            progress: bool = True, max_iterations: int = 0, concurrent: bool = False) -> dict:
-    """Iteration rates, then whole runs (one process per variant; `concurrent`: all at once, e.g. to
-    use two cores — CPU seconds stay per run; wall times then include the other run's contention)."""
+            progress: bool = True, max_iterations: int = 0, concurrent: bool = False,
+            variants: tuple[str, ...] = tuple(RUN_VARIANTS)) -> dict:
+    """Iteration rates, then whole runs of `variants` (one process each; `concurrent`: all at once, e.g.
+    to use two cores — CPU seconds stay per run; wall times then include the other run's contention)."""
     from benchmarks.quality import machine
 
     out.mkdir(parents=True, exist_ok=True)
@@ -226,8 +226,8 @@ def compare(capture: Path, preset: str, device: str, iterations: int, out: Path,
             return {"capture": str(capture), "preset": preset, "device": device, "backend": b,
                     "max_iterations": max_iterations}
 
-        procs = {b: _start("--run", payload(b)) for b in RUN_VARIANTS} if concurrent else {}
-        for backend in RUN_VARIANTS:
+        procs = {b: _start("--run", payload(b)) for b in variants} if concurrent else {}
+        for backend in variants:
             proc = procs.get(backend) or _start("--run", payload(backend))
             res["runs"].append(_result(proc, f"whole run {backend}"))
             if progress:

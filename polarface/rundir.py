@@ -154,18 +154,22 @@ FILLED_CODE = 64  # coverage.png: a texel with too little evidence, its values f
 
 
 def write_evidence(run_dir: Path, evidence: np.ndarray, min_evidence: float, filled: np.ndarray | None = None,
-                   views: np.ndarray | None = None) -> None:
+                   views: np.ndarray | None = None, uncertainty: np.ndarray | None = None) -> None:
     """textures/evidence.exr (the per-texel sum of the observation weights W at the last level) and
     textures/coverage.png (8-bit: 255 where evidence >= min_evidence; FILLED_CODE where `filled`, the
     texels below it whose values were filled from their chart's seen texels; 0 elsewhere). Readers
     that threshold at 0.5 keep reading "seen enough". With `views`: textures/views.exr, the number of
-    training frames that see each texel at the last level (float32 counts)."""
+    training frames that see each texel at the last level (float32 counts). With `uncertainty` (R, R, 3):
+    textures/uncertainty.exr, how sure the albedo, normal and gain of each texel are (R, G, B; 0 sure, 1
+    not constrained by any pixel; `polarface.optim.uncertainty`)."""
     tdir = Path(run_dir) / "textures"
     tdir.mkdir(parents=True, exist_ok=True)
     evidence = np.asarray(evidence, dtype=np.float32)
     write_exr(tdir / "evidence.exr", evidence)
     if views is not None:
         write_exr(tdir / "views.exr", np.asarray(views, dtype=np.float32))
+    if uncertainty is not None:
+        write_exr(tdir / "uncertainty.exr", np.asarray(uncertainty, dtype=np.float32))
     seen = evidence >= min_evidence
     code = np.where(seen, 255, FILLED_CODE * (filled & ~seen) if filled is not None else 0)
     write_png(tdir / "coverage.png", code.astype(np.float32) / 255.0, bits=8)

@@ -1,4 +1,4 @@
-"""Test helper: two run directories hold the same result, bit for bit (maps, material, evidence, coverage, views)."""
+"""Test helper: two run directories hold the same result, bit for bit (maps, material, evidence, coverage, views, uncertainty)."""
 
 from __future__ import annotations
 
@@ -14,5 +14,5 @@ def assert_same_textures(a: Path, b: Path) -> None:
     for k in ra.textures:
         np.testing.assert_array_equal(ra.textures[k], rb.textures[k], err_msg=k)
     assert ra.material == rb.material
-    for name in ("evidence.exr", "coverage.png", "views.exr"):
+    for name in ("evidence.exr", "coverage.png", "views.exr", "uncertainty.exr"):
         assert (a / "textures" / name).read_bytes() == (b / "textures" / name).read_bytes(), name

@@ -149,7 +149,8 @@ def add_parser(subparsers) -> None:
                    help="drop pixels within this many pixels of the mesh outline (default: 3)")
     s.add_argument("--backend", choices=("reference", "fast"), default="reference",
                    help="batch loss: reference (PyTorch autograd, any device) or fast (a fused numba kernel with an "
-                        "analytic backward, CPU; the same equations, docs/reconstruction.md) (default: reference)")
+                        "analytic backward, CPU; with --solver gn also its passes' sums and per-texel solves; the same "
+                        "equations, docs/reconstruction.md) (default: reference)")
     s.add_argument("--solver", choices=("adam", "gn"), default="adam",
                    help="adam: the paper's Adam on 4-frame batches; gn: damped Gauss-Newton on full passes over each "
                         "level's records with an evidence prior (docs/reconstruction.md, \"Solvers\") (default: adam)")

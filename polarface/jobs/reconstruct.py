@@ -28,6 +28,8 @@ from polarface.optim.fit import FitInterrupted, LevelState, fit_level, level_dat
 from polarface.optim.gauss_newton import fit_level_gn
 from polarface.optim.params import FitVariables
 from polarface.optim.phases import phases_for
+from polarface.optim.uncertainty import merge as merge_uncertainty
+from polarface.optim.uncertainty import texel_uncertainty
 from polarface.peak_memory import cuda_peak_mb, peak_rss_mb
 from polarface.rundir import (
     MaterialFile,
@@ -190,15 +192,17 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
             "level_state": {"iteration": ls.iteration, "history": ls.history, "optimizer": ls.optimizer,
                             "generator": ls.generator},
             "metrics": {"phases": [s.to_json() for s in steps], "records": {}}, "total_iterations": total_iters,
-            "evidence": evidence, "views": views_map})
+            "evidence": evidence, "views": views_map, "uncertainty": uncertainty_map})
 
-    evidence = views_map = None
+    evidence = views_map = uncertainty_map = None
     if state is not None:
-        evidence, views_map = state.get("evidence"), state.get("views")
+        evidence, views_map, uncertainty_map = state.get("evidence"), state.get("views"), state.get("uncertainty")
         if isinstance(evidence, torch.Tensor):
             evidence = evidence.numpy()
         if isinstance(views_map, torch.Tensor):
             views_map = views_map.numpy()
+        if isinstance(uncertainty_map, torch.Tensor):
+            uncertainty_map = uncertainty_map.numpy()
     else:  # the run's state from the start: killed during ray casting, it resumes (records cached per frame)
         save(0, 0, lstate)
     for pi, phase in enumerate(phases):
@@ -267,6 +271,9 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
                     vw = data.views.cpu().numpy()
                     views_map = vw if views_map is None else np.minimum(views_map, vw)
                     steps[pi].views = views_summary(data.views, cfg.normal_min_views if "normal" in phase.trainable else 0)
+                    on_stage(f"uncertainty ({phase.name})")
+                    uncertainty_map = merge_uncertainty(uncertainty_map, texel_uncertainty(
+                        variables, phase, data, mesh_t, frames_t, light, cfg, res), res)
                 del data
                 nxt = (pi, li + 1) if li + 1 < len(levels) else (pi + 1, 0)
                 save(*nxt, lstate)
@@ -274,7 +281,7 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
         start_level = 0
         del records
 
-    evidence_summary = _write_outputs(capture, out, cfg, variables, evidence, views_map)
+    evidence_summary = _write_outputs(capture, out, cfg, variables, evidence, views_map, uncertainty_map)
     warns = [w for w in (views_warning(steps),) if w]
     for w in warns:
         log.warning("%s", w)
@@ -333,10 +340,12 @@ def views_warning(steps: list[StepMetrics]) -> str | None:
 
 
 def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVariables,
-                   evidence: np.ndarray, views: np.ndarray | None = None) -> EvidenceMetrics:
-    """Textures (filled where evidence is thin, dilated past the UV charts), coverage, views, material, mesh.
-    `evidence` is the per-texel sum of W at the final level (the minimum over the steps), `views` the
-    frames that see each texel there (the minimum over the steps; textures/views.exr); coverage.png
+                   evidence: np.ndarray, views: np.ndarray | None = None,
+                   uncertainty: np.ndarray | None = None) -> EvidenceMetrics:
+    """Textures (filled where evidence is thin, dilated past the UV charts), coverage, views, uncertainty,
+    material, mesh. `evidence` is the per-texel sum of W at the final level (the minimum over the steps),
+    `views` the frames that see each texel there (the minimum over the steps; textures/views.exr),
+    `uncertainty` (R, R, 3) `optim.uncertainty`'s u of albedo, normal, gain (textures/uncertainty.exr); coverage.png
     marks texels with at least cfg.coverage_min_evidence of it (255) and, with cfg.fill_unseen, the
     texels below it that were filled from their chart (FILLED_CODE, `polarface.rundir`). Returns the
     evidence summary for metrics.json: texels inside the charts, the share of them with enough
@@ -363,7 +372,7 @@ def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVa
     tex = {k: dilate_texture(v, charts, cfg.dilation_texels) for k, v in tex.items()}
     write_textures(out, tex)
 
-    write_evidence(out, evidence, cfg.coverage_min_evidence, filled=filled, views=views)
+    write_evidence(out, evidence, cfg.coverage_min_evidence, filled=filled, views=views, uncertainty=uncertainty)
     m = capture.manifest
     write_material(out / "material.json", MaterialFile(
         roughness_blend=float(variables.tensors["roughness_blend"].detach()), lobe_exponents=tuple(cfg.lobe_exponents),
