@@ -15,4 +15,7 @@ def assert_same_textures(a: Path, b: Path) -> None:
         np.testing.assert_array_equal(ra.textures[k], rb.textures[k], err_msg=k)
     assert ra.material == rb.material
     for name in ("evidence.exr", "coverage.png", "views.exr", "uncertainty.exr"):
-        assert (a / "textures" / name).read_bytes() == (b / "textures" / name).read_bytes(), name
+        fa, fb = a / "textures" / name, b / "textures" / name
+        assert fa.is_file() == fb.is_file(), name
+        if fa.is_file():
+            assert fa.read_bytes() == fb.read_bytes(), name

@@ -55,3 +55,20 @@ def test_a_run_writes_uncertainty_that_falls_with_the_views(smoke_run):
     for c, name in enumerate(("albedo", "normal", "gain")):
         assert np.median(u[..., c][many]) < 0.5 * np.median(u[..., c][few]), name
         assert np.median(u[..., c][none]) > 0.99, name
+
+
+def test_auto_computes_the_map_up_to_2048_and_off_writes_none(synthetic_tiny_capture, tmp_path):
+    from dataclasses import replace
+
+    from polarface.config import make_config
+    from polarface.jobs.reconstruct import reconstruct
+    from polarface.optim.uncertainty import wanted
+
+    cfg = make_config("smoke")
+    assert wanted(replace(cfg, resolution=2048)) and not wanted(replace(cfg, resolution=4096))
+    assert wanted(replace(cfg, resolution=4096, uncertainty="on"))
+    assert not wanted(replace(cfg, uncertainty="off"))
+    run = tmp_path / "run"
+    reconstruct(synthetic_tiny_capture, run, make_config("smoke", resolution=32, levels=(16, 32), max_iterations=2,
+                                                         uncertainty="off"), progress=False)
+    assert (run / "textures" / "views.exr").is_file() and not (run / "textures" / "uncertainty.exr").exists()

@@ -51,6 +51,8 @@ def run(a) -> None:
         overrides["fit_diffuse_falloff"] = True
     if a.normal_min_views is not None:
         overrides["normal_min_views"] = a.normal_min_views
+    if a.uncertainty is not None:
+        overrides["uncertainty"] = a.uncertainty
     if a.solver == "gn" and a.fit_exposure != "off":
         raise InputError(a.capture, "--solver gn cannot fit per-frame exposure yet", key="--fit-exposure",
                          expected="--fit-exposure off with --solver gn, or --solver adam")
@@ -169,6 +171,10 @@ def add_parser(subparsers) -> None:
                    help="a texel that fewer than N of a step's frames see keeps the normal its level started from "
                         "(flat at the first level): one or two views under a co-located flash cannot tell a tilt "
                         "from albedo; 0 trains every seen texel's normal (default: 0)")
+    s.add_argument("--uncertainty", choices=("auto", "on", "off"), default=None,
+                   help="write textures/uncertainty.exr, how sure each texel's albedo, normal and gain are (one "
+                        "Gauss-Newton pass a step; docs/reconstruction.md); auto: where the texture resolution is "
+                        "at most 2048, the pass's memory growing with its square (default: auto)")
     s.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from RUN_DIR/checkpoints/latest.pt (same options) (default: off)")
     s.add_argument("--checkpoint-minutes", type=float, default=None, metavar="MIN",

@@ -30,6 +30,7 @@ from polarface.optim.params import FitVariables
 from polarface.optim.phases import phases_for
 from polarface.optim.uncertainty import merge as merge_uncertainty
 from polarface.optim.uncertainty import texel_uncertainty
+from polarface.optim.uncertainty import wanted as uncertainty_wanted
 from polarface.peak_memory import cuda_peak_mb, peak_rss_mb
 from polarface.rundir import (
     MaterialFile,
@@ -271,9 +272,10 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
                     vw = data.views.cpu().numpy()
                     views_map = vw if views_map is None else np.minimum(views_map, vw)
                     steps[pi].views = views_summary(data.views, cfg.normal_min_views if "normal" in phase.trainable else 0)
-                    on_stage(f"uncertainty ({phase.name})")
-                    uncertainty_map = merge_uncertainty(uncertainty_map, texel_uncertainty(
-                        variables, phase, data, mesh_t, frames_t, light, cfg, res), res)
+                    if uncertainty_wanted(cfg):
+                        on_stage(f"uncertainty ({phase.name})")
+                        uncertainty_map = merge_uncertainty(uncertainty_map, texel_uncertainty(
+                            variables, phase, data, mesh_t, frames_t, light, cfg, res), res)
                 del data
                 nxt = (pi, li + 1) if li + 1 < len(levels) else (pi + 1, 0)
                 save(*nxt, lstate)

@@ -26,8 +26,17 @@ from polarface.optim.gauss_newton import CHUNK_TEXELS, Layout, _record_chunks, n
 from polarface.optim.phases import Phase
 
 UNCERTAINTY_MAPS = ("diffuse_albedo", "normal", "specular_gain")  # channels R, G, B of uncertainty.exr
+AUTO_MAX_RESOLUTION = 2048  # FitConfig.uncertainty "auto": computed up to this texture resolution
+UNCERTAINTY_CHOICES = ("auto", "on", "off")
 REFERENCE_PRIOR = 0.01
 _CHANNELS = {"diffuse_albedo": (0, 1, 2), "normal": (0, 1), "specular_gain": (0,)}
+
+
+def wanted(cfg) -> bool:
+    """Whether the run computes the map (`FitConfig.uncertainty`)."""
+    if cfg.uncertainty not in UNCERTAINTY_CHOICES:
+        raise ValueError(f"uncertainty must be one of {', '.join(UNCERTAINTY_CHOICES)}, not {cfg.uncertainty!r}")
+    return cfg.uncertainty == "on" or (cfg.uncertainty == "auto" and cfg.resolution <= AUTO_MAX_RESOLUTION)
 
 
 def texel_uncertainty(variables, phase: Phase, data, mesh, frames, light_rgb, cfg, resolution: int
