@@ -32,3 +32,13 @@ def test_one_point(tmp_path):
     assert saved["points"][0]["records_total"] == r["records_total"] > 0
     md = (tmp_path / "speed-quick.md").read_text()
     assert "| base | 64 |" in md and "records kept" in md
+
+
+def test_compare_refuses_an_unknown_variant(capsys):
+    """`--compare --variants` names whole-run variants of benchmarks.speed_compare.RUN_VARIANTS only."""
+    from benchmarks.speed import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--compare", "--variants", "fast,turbo"])
+    assert e.value.code == 2
+    assert "--variants" in capsys.readouterr().err
