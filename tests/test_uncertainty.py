@@ -72,3 +72,15 @@ def test_auto_computes_the_map_up_to_2048_and_off_writes_none(synthetic_tiny_cap
     reconstruct(synthetic_tiny_capture, run, make_config("smoke", resolution=32, levels=(16, 32), max_iterations=2,
                                                          uncertainty="off"), progress=False)
     assert (run / "textures" / "views.exr").is_file() and not (run / "textures" / "uncertainty.exr").exists()
+
+
+def test_the_uncertainty_vs_error_benchmark_reads_a_run(smoke_run, synthetic_tiny_capture):
+    """benchmarks.uncertainty_vs_error on the smoke run: a row per map with rank correlations in [-1, 1]."""
+    from benchmarks.uncertainty_vs_error import analyse
+
+    lines = analyse(smoke_run, synthetic_tiny_capture, "seen")
+    rows = [ln for ln in lines if ln.startswith("| albedo") or ln.startswith("| normal")]
+    assert len(rows) == 2
+    for row in rows:
+        rho_u, rho_v = (float(c) for c in row.split("|")[2:4])
+        assert -1.0 <= rho_u <= 1.0 and -1.0 <= rho_v <= 1.0
