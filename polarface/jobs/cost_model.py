@@ -22,6 +22,9 @@ quick grid (6 points, 0.19 M … 1.8 M records), both measured 2026-12-13 on cpu
   the largest batch (one iteration's autograd graph) + `RSS_B_PER_TEXEL` × final texels (variables,
   Adam's moments, mip pyramids, outputs); within 0.86-1.26×.
 
+The per-texel uncertainty pass (`FitConfig.uncertainty`) is costed as one `gn` iteration a step at its
+last level, its memory as the `gn` solver's chunk and per-texel sums (no fit of its own).
+
 These are figures of a contended single core: an idle machine with more threads runs faster (the
 `fast` run of docs/benchmarks.md went ~2× faster per record than the model says), so the time is an
 estimate, mostly on the high side.
@@ -124,8 +127,12 @@ def seconds_per_iteration(batch_records: float, resolution: int, device: str = "
     return s / GPU_SPEEDUP if device == "cuda" else s
 
 
-def estimate(steps: list[StepWork] | tuple[StepWork, ...], final_resolution: int, device: str = "cpu") -> Estimate:
-    """Time and peak memory of fitting `steps` (device "cpu" or "cuda")."""
+def estimate(steps: list[StepWork] | tuple[StepWork, ...], final_resolution: int, device: str = "cpu",
+             uncertainty: bool = False) -> Estimate:
+    """Time and peak memory of fitting `steps` (device "cpu" or "cuda"). `uncertainty`: each step ends with
+    one Gauss-Newton pass over its last level's records (textures/uncertainty.exr), costed as a `gn`
+    iteration; its memory (a record chunk's Jacobians, the per-texel sums) comes after the step's Adam
+    batches are freed, so the peak is the larger of the two."""
     gpu = device == "cuda"
     ray = sum(RAY_S_PER_FRAME * s.frames + RAY_S_PER_RECORD * s.records for s in steps)
     setup = sum(SETUP_S_PER_RECORD * s.records * len(s.levels) for s in steps)
@@ -146,8 +153,18 @@ def estimate(steps: list[StepWork] | tuple[StepWork, ...], final_resolution: int
     batch = max((lv.batch_records for s in steps for lv in s.levels if lv.solver != "gn"), default=0.0)
     peak = (RSS_B_PER_RECORD * step_records + RSS_B_PER_BATCH_RECORD * batch
             + RSS_B_PER_TEXEL * final_resolution ** 2) / 2**20
+    gn_extra = GN_RSS_CHUNK_MB + GN_RSS_B_PER_TEXEL * final_resolution ** 2 / 2**20
     if any(lv.solver == "gn" for s in steps for lv in s.levels):
-        peak += GN_RSS_CHUNK_MB + GN_RSS_B_PER_TEXEL * final_resolution ** 2 / 2**20
+        peak += gn_extra
+    elif uncertainty:
+        peak = max(peak, peak - RSS_B_PER_BATCH_RECORD * batch / 2**20 + gn_extra)
+    if uncertainty:
+        for s in steps:
+            top = s.levels[-1] if s.levels else None
+            if top is not None and top.frames:
+                sit = seconds_per_iteration(top.records, top.resolution, device, "gn")
+                fit_min += sit
+                fit_max += sit
     if not gpu:
         peak += RSS_BASE_MB
     return Estimate(ray, setup, fit_min, fit_max, peak, tuple(levels), "cuda" if gpu else "cpu")

@@ -21,6 +21,7 @@ from polarface.geometry.survey import FrameSurvey, survey_frames
 from polarface.jobs import cost_model
 from polarface.jobs.reconstruct import train_frames
 from polarface.optim.phases import phases_for
+from polarface.optim.uncertainty import wanted as uncertainty_wanted
 from polarface.optim.weights import usable_at_level
 
 CPU_PRESET = "fast"  # --preset auto without a GPU
@@ -173,7 +174,8 @@ def make_plan(capture: Capture, out: Path, *, preset: str = "auto", resolution: 
         paper = make_config(GPU_PRESET, device=dev, **overrides)
         r_paper, _ = choose_resolution(capture, paper, surveys) if resolution == "auto" else (int(resolution), "")
         paper = replace(paper, resolution=r_paper)
-        est = cost_model.estimate(steps_for(capture, paper, surveys), paper.resolution, "cpu")
+        est = cost_model.estimate(steps_for(capture, paper, surveys), paper.resolution, "cpu",
+                                  uncertainty=uncertainty_wanted(paper))
         pre_why += f"; the paper schedule at {r_paper} would take ~{_dur(est.seconds_min)} to {_dur(est.seconds_max)} here"
     choices.append(("preset", preset, pre_why))
     if resolution == "auto":
@@ -187,7 +189,7 @@ def make_plan(capture: Capture, out: Path, *, preset: str = "auto", resolution: 
                 f"{100 * MIN_KEPT_FRACTION:.0f} % and {cfg.schedule.batch_frames} frames): --resolution auto picks "
                 f"the finest level the capture supports")
     choices.append(("resolution", str(r), why))
-    est = cost_model.estimate(steps, cfg.resolution, "cuda" if is_gpu else "cpu")
+    est = cost_model.estimate(steps, cfg.resolution, "cuda" if is_gpu else "cpu", uncertainty=uncertainty_wanted(cfg))
     val = sum(1 for f in capture.frames if f.split == "val")
     return Plan(cfg, steps, est, tuple(choices), capture, Path(out), free_memory_mb(dev), val, surveys)
 
@@ -212,7 +214,7 @@ def memory_alternatives(plan: Plan) -> list[str]:
         steps = steps_for(plan.capture, cfg, plan.surveys)
         if any(s.frames == 0 for s in steps):
             continue
-        est = cost_model.estimate(steps, cfg.resolution, plan.estimate.device)
+        est = cost_model.estimate(steps, cfg.resolution, plan.estimate.device, uncertainty=uncertainty_wanted(cfg))
         if est.peak_mb <= limit:
             out.append(f"{flag} (~{_mb(est.peak_mb)})")
             resolution_found = resolution_found or flag.startswith("--resolution")
