@@ -69,14 +69,17 @@ def batch_loss(textures: TextureSet, gb: GBuffer, material: Material, lighting: 
     return _FusedL1.apply(ctx, *flats, alpha, lighting.diffuse_scale_parallel)
 
 
-def map_pyramids(textures: TextureSet, gb: GBuffer, trilinear: bool) -> tuple[list[torch.Tensor], list[tuple]]:
+def map_pyramids(textures: TextureSet, gb: GBuffer | None, trilinear: bool) -> tuple[list[torch.Tensor], list[tuple]]:
     """Every map's mip pyramid flattened (level after level, each (C, h, w) row-major) as deep as the
-    lookups of `gb` reach (as `sample_trilinear` builds it), and its layout (level offsets, heights,
-    widths) — the form the fused kernels read maps in."""
+    lookups of `gb` reach (as `sample_trilinear` builds it; `gb` None: every level, which looks up
+    every record the same, a lookup never reaching past its batch's deepest level), and its layout
+    (level offsets, heights, widths) — the form the fused kernels read maps in."""
     flats, layouts = [], []
     for tex in textures.maps().values():
         n_levels = 1
-        if trilinear and len(gb):  # the depth sample_trilinear builds for this batch
+        if trilinear and gb is None:
+            n_levels = int(math.floor(math.log2(max(tex.shape[-2:])))) + 1
+        elif trilinear and len(gb):  # the depth sample_trilinear builds for this batch
             top_level = float(mip_level(gb.log2_footprint, int(max(tex.shape[-2:]))).max())
             n_levels = math.ceil(top_level) + 1
         pyr = mip_pyramid(tex, n_levels) if n_levels > 1 else [tex]

@@ -84,6 +84,14 @@ class Layout:
         self.n_sym = self.triu.shape[1]
         self.diag = torch.nonzero(self.triu[0] == self.triu[1], as_tuple=True)[0]  # packed index of (i, i)
 
+    def unpack(self, packed: torch.Tensor) -> torch.Tensor:
+        """(M, P, P) symmetric matrices from their packed upper triangles (M, P(P+1)/2), in packed's dtype."""
+        H = torch.zeros(len(packed), self.P, self.P, dtype=packed.dtype, device=packed.device)
+        iu0, iu1 = self.triu[0].to(packed.device), self.triu[1].to(packed.device)
+        H[:, iu0, iu1] = packed
+        H[:, iu1, iu0] = packed
+        return H
+
     @property
     def channels(self) -> int:
         """Channels of the per-texel accumulator: packed H (P(P+1)/2), g (P), C (P·G)."""
@@ -304,6 +312,7 @@ class _FusedSums:
         self.light = light_rgb.detach().cpu().double().numpy().reshape(3)
         self.h_gg = np.zeros((layout.G, layout.G), np.float64)
         self.g_g = np.zeros(layout.G, np.float64)
+        self.maps = None  # the maps' pyramids, built once a pass (the values do not change within it)
 
     @classmethod
     def for_pass(cls, variables: FitVariables, layout: Layout, cfg: FitConfig, resolution: int,
@@ -336,11 +345,12 @@ class _FusedSums:
         cfg = self.cfg
         with torch.no_grad():
             w = observation_weight(gb.normal, gb.w_o, gb.log2_footprint, self.r, cfg.coarse_to_fine)
-            flats, layouts = map_pyramids(tex, gb, self.trilinear)
-        args = []
-        for flat, (off, hh, ww) in zip(flats, layouts):
-            args += [flat.detach().cpu().numpy(), off, hh, ww]
-        args += list(record_arrays(gb, w))
+            if self.maps is None:
+                flats, layouts = map_pyramids(tex, None, self.trilinear)
+                self.maps = []
+                for flat, (off, hh, ww) in zip(flats, layouts):
+                    self.maps += [flat.detach().cpu().numpy(), off, hh, ww]
+        args = self.maps + list(record_arrays(gb, w))
         total, _ = gn_sums(tuple(args), self.light, self.s_par, self.alpha, float(cfg.lobe_exponents[0]),
                            float(cfg.lobe_exponents[1]), bool(cfg.lobes_normalized), float(cfg.f0),
                            bool(cfg.use_fresnel), self.beta, self.trilinear, self.cols, self.layout.P,
@@ -400,7 +410,6 @@ def solve_step(eq: NormalEquations, layout: Layout, lam: float, cover: torch.Ten
     flat = eq.tex
     texels = torch.nonzero(cover.reshape(-1) > 0, as_tuple=True)[0]
     step_t = torch.zeros(P, R * R, dtype=eq.tex.dtype, device=dev)
-    iu0, iu1 = layout.triu[0].to(dev), layout.triu[1].to(dev)
     eye = torch.eye(P, dtype=torch.float64, device=dev)
     pieces = []  # per texel chunk: texels, H⁻¹g (M,P), H⁻¹C (M,P,G)
     s_mat = eq.h_gg.clone()
@@ -415,9 +424,7 @@ def solve_step(eq: NormalEquations, layout: Layout, lam: float, cover: torch.Ten
             else:
                 step_t[:, idx] = (-hg).T.to(step_t.dtype)
             continue
-        H = torch.zeros(len(idx), P, P, dtype=torch.float64, device=dev)
-        H[:, iu0, iu1] = cols[:, :layout.n_sym]
-        H[:, iu1, iu0] = cols[:, :layout.n_sym]
+        H = layout.unpack(cols[:, :layout.n_sym])
         g = cols[:, layout.n_sym:layout.n_sym + P]  # cols is this chunk's own copy: _fix_rows may edit in place
         C = cols[:, layout.n_sym + P:].reshape(len(idx), P, G) if G else None
         d = torch.diagonal(H, dim1=1, dim2=2)

@@ -46,14 +46,14 @@ def texel_uncertainty(variables, phase: Phase, data, mesh, frames, light_rgb, cf
     trainable = tuple(k for k in phase.trainable if k != "frame_gain")
     phase = replace(phase, trainable=trainable)
     layout = Layout(trainable)
-    wanted = [k for k in UNCERTAINTY_MAPS if k in layout.map_slices]
-    r2 = resolution * resolution
-    if not wanted:
+    maps = [k for k in UNCERTAINTY_MAPS if k in layout.map_slices]
+    if not maps:
         return {}
     with torch.no_grad():
         eq = normal_equations(variables, phase, lambda: _record_chunks(data, mesh, frames), light_rgb, cfg,
                               resolution, None)
-    return uncertainty_from_sums(eq.tex, layout, data.touched.reshape(-1) > 0, wanted, r2, resolution)
+    return uncertainty_from_sums(eq.tex, layout, data.touched.reshape(-1) > 0, maps, resolution * resolution,
+                                 resolution)
 
 
 def uncertainty_from_sums(tex: torch.Tensor, layout: Layout, seen: torch.Tensor, wanted: list[str], r2: int,
@@ -61,20 +61,15 @@ def uncertainty_from_sums(tex: torch.Tensor, layout: Layout, seen: torch.Tensor,
     """The u maps of `wanted` from per-texel packed sums `tex` (R*R, channels; `Layout`), `seen` (R*R,)
     the texels any record reads (the median is taken over them)."""
     P = layout.P
-    iu0, iu1 = layout.triu[0], layout.triu[1]
     diag = tex[:, layout.diag].double()
     tau = REFERENCE_PRIOR * (diag[seen].median(dim=0).values if bool(seen.any())
                              else torch.zeros(P, dtype=torch.float64))
     tau = torch.where(tau > 0, tau, torch.ones_like(tau))  # no curvature anywhere: u = 1 everywhere
     u = torch.ones(r2, P, dtype=torch.float64)
     for s in range(0, r2, CHUNK_TEXELS):
-        cols = tex[s:s + CHUNK_TEXELS, :layout.n_sym].double()
-        H = torch.zeros(len(cols), P, P, dtype=torch.float64)
-        H[:, iu0, iu1] = cols
-        H[:, iu1, iu0] = cols
-        H = H + torch.diag(tau)
+        H = layout.unpack(tex[s:s + CHUNK_TEXELS, :layout.n_sym].double()) + torch.diag(tau)
         inv_diag = torch.diagonal(torch.linalg.inv(H), dim1=1, dim2=2)
-        u[s:s + len(cols)] = (tau * inv_diag).clamp(0.0, 1.0).sqrt()
+        u[s:s + len(H)] = (tau * inv_diag).clamp(0.0, 1.0).sqrt()
     out = {}
     for k in wanted:
         sl = layout.map_slices[k]
