@@ -35,9 +35,11 @@ timeout 200 "$PY" -m benchmarks.speed --compare --synth tiny --preset smoke --de
 fi
 
 # 3. the full-scale paper point: 4096² textures, 35 photos 3840x2160 + 210 video 1920x1080 a polarization;
-#    a few iterations a level: time per iteration, CUDA peak memory, records per iteration
+#    a few iterations a level: time per iteration, CUDA peak memory, records per iteration; under
+#    --memory-budget 6 GB (the target; MEMORY_BUDGET_MB to change it), the plan's memory levers set for it
 if [[ $STEP == all || $STEP == paper ]]; then
 timeout "${PAPER_TIMEOUT:-240}" "$PY" -m benchmarks.speed --paper-only --device cuda --iterations 5 --out "$OUT/speed" \
+  --memory-budget "${MEMORY_BUDGET_MB:-6144}" \
   2>&1 | tail -60 | tee "$OUT/speed.txt"
 fi
 ls -la "$OUT" "$OUT"/* > "$OUT/listing.txt" 2>&1

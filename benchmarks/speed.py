@@ -96,28 +96,39 @@ def write_capture(p: Point, out: Path) -> Path:
 # --- one fit, in its own process --------------------------------------------------------------------------
 
 
-def fit_point(capture: str, texture: int, iterations: int, device: str) -> dict:
-    """Reconstruct CAPTURE into a temporary run directory; returns the run's metrics.json plus timings."""
+def fit_point(capture: str, texture: int, iterations: int, device: str, memory_budget_mb: float = 0.0) -> dict:
+    """Reconstruct CAPTURE into a temporary run directory; returns the run's metrics.json plus timings.
+    `memory_budget_mb` > 0: the plan's memory levers for that budget (`polarface.jobs.plan.fit_memory`)."""
     from polarface.config import make_config
     from polarface.jobs.reconstruct import reconstruct
 
     rss0 = peak_rss_mb()
     cfg = make_config("paper", resolution=texture, max_iterations=iterations, min_iterations=iterations,
-                      device=device, checkpoint_minutes=1e9)
+                      device=device, checkpoint_minutes=1e9, memory_budget_mb=memory_budget_mb)
+    levers: tuple[str, ...] = ()
+    if memory_budget_mb > 0:
+        from polarface.geometry.capture_geometry import load_capture
+        from polarface.jobs.plan import make_plan
+
+        plan = make_plan(load_capture(capture), Path("unused"), preset="paper", resolution=texture, device=device,
+                         overrides={"max_iterations": iterations, "min_iterations": iterations,
+                                    "checkpoint_minutes": 1e9, "memory_budget_mb": memory_budget_mb})
+        cfg, levers = plan.cfg, plan.levers
     with tempfile.TemporaryDirectory(prefix="pf-speed-") as tmp:
         t = time.perf_counter()
         m = reconstruct(capture, Path(tmp) / "run", cfg, progress=False)
         wall = time.perf_counter() - t
     return {"metrics": m.to_json(), "wall_seconds": wall, "rss_before_mb": rss0, "peak_rss_mb": peak_rss_mb(),
-            "levels": list(cfg.levels()), "batch_frames": cfg.schedule.batch_frames}
+            "levels": list(cfg.levels()), "batch_frames": cfg.schedule.batch_frames, "memory_levers": list(levers)}
 
 
-def _run_subprocess(capture: Path, p: Point, iterations: int, device: str) -> dict:
+def _run_subprocess(capture: Path, p: Point, iterations: int, device: str, memory_budget_mb: float = 0.0) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     cmd = [sys.executable, "-m", "benchmarks.speed", "--fit-point", json.dumps(
-        {"capture": str(capture), "texture": p.texture, "iterations": iterations, "device": device})]
+        {"capture": str(capture), "texture": p.texture, "iterations": iterations, "device": device,
+         "memory_budget_mb": memory_budget_mb})]
     r = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"fit of {p.label()} failed:\n{r.stderr[-4000:]}")
@@ -153,7 +164,8 @@ def summarize(p: Point, fit: dict) -> dict:
             "other_seconds": total - ray - fit_s, "ray_cast_fraction": ray / total, "fit_fraction": fit_s / total,
             "records_total": sum(ph["records"] for ph in phases), "texels": p.texture ** 2,
             "peak_rss_mb": fit["peak_rss_mb"], "rss_before_mb": fit["rss_before_mb"],
-            "cuda_peak_mb": m.cuda_peak_mb, "phases": phases, "levels": levels}
+            "cuda_peak_mb": m.cuda_peak_mb, "phases": phases, "levels": levels,
+            "memory_budget_mb": m.memory_budget_mb, "memory_levers": fit.get("memory_levers", [])}
 
 
 # --- tables and plots ------------------------------------------------------------------------------------
@@ -200,6 +212,14 @@ def format_markdown(res: dict) -> str:
                          f"| {ph['ray_cast_seconds']:.2f} | {ph['setup_seconds']:.2f} | {ph['fit_seconds']:.2f} "
                          f"| {ph['wall_seconds']:.2f} | {ph['seconds_per_iteration']:.3f} "
                          f"| {ph['records_per_second'] / 1e6:.2f} |")
+    budgets = [r for r in res["points"] if r.get("memory_budget_mb")]
+    if budgets:
+        lines += ["", "Memory budget (`--memory-budget`; the plan's levers for it):", "",
+                  "| point | budget MB | levers | peak RSS MB | CUDA peak MB |", "|---|---|---|---|---|"]
+        for r in budgets:
+            cuda = "—" if r["cuda_peak_mb"] is None else f"{r['cuda_peak_mb']:.0f}"
+            lines.append(f"| {_point_name(r['point'])} | {r['memory_budget_mb']:.0f} | "
+                         f"{'; '.join(r['memory_levers']) or 'none needed'} | {r['peak_rss_mb']:.0f} | {cuda} |")
     return "\n".join(lines)
 
 
@@ -273,7 +293,7 @@ def make_plots(res: dict, out: Path, stem: str) -> list[Path]:
 
 
 def run(quick: bool, paper: bool, device: str, iterations: int, out: Path, points: list[Point] | None = None,
-        progress: bool = True) -> dict:
+        progress: bool = True, memory_budget_mb: float = 0.0) -> dict:
     from benchmarks.quality import machine
 
     out.mkdir(parents=True, exist_ok=True)
@@ -292,7 +312,7 @@ def run(quick: bool, paper: bool, device: str, iterations: int, out: Path, point
                     print(f"[speed] capture {p.photos}+{p.videos} frames at {p.photo_size} written in "
                           f"{time.perf_counter() - t:.0f} s", file=sys.stderr, flush=True)
             t = time.perf_counter()
-            r = summarize(p, _run_subprocess(captures[key], p, iterations, device))
+            r = summarize(p, _run_subprocess(captures[key], p, iterations, device, memory_budget_mb))
             res["points"].append(r)
             if progress:
                 print(f"[speed] {p.label()}: {r['total_seconds']:.1f} s (ray cast {100 * r['ray_cast_fraction']:.0f} %), "
@@ -333,11 +353,15 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", default=None, metavar="A,B",
                     help="--compare: the whole runs to make, comma-separated, from "
                          "reference, fast, gn, gn_fast (default: all)")
+    ap.add_argument("--memory-budget", type=float, default=0.0, metavar="MB",
+                    help="grid: fit each point under this budget, the plan's memory levers set for it "
+                         "(polarface reconstruct --memory-budget; default 0: none)")
     ap.add_argument("--fit-point", default=None, help=argparse.SUPPRESS)  # internal: one fit, JSON on stdout
     a = ap.parse_args(argv)
     if a.fit_point:
         d = json.loads(a.fit_point)
-        print(json.dumps(fit_point(d["capture"], d["texture"], d["iterations"], d["device"])))
+        print(json.dumps(fit_point(d["capture"], d["texture"], d["iterations"], d["device"],
+                                   d.get("memory_budget_mb", 0.0))))
         return 0
     iterations = a.iterations or (5 if a.quick else 10)
     if a.compare:
@@ -361,7 +385,8 @@ def main(argv=None) -> int:
         print(compare_markdown(res))
         return 0
     points = [Point("paper", 4096, 245, (3840, 2160))] if a.paper_only else None
-    res = run(a.quick, a.paper, a.device, iterations, a.out, points=points, progress=not a.quiet)
+    res = run(a.quick, a.paper, a.device, iterations, a.out, points=points, progress=not a.quiet,
+              memory_budget_mb=a.memory_budget)
     print(format_markdown(res))
     for n in res["notes"]:
         print(f"\nNote: {n}.")

@@ -41,6 +41,15 @@ class FitConfig:
     evidence_prior: float = 0.01
     backend: str = "reference"  # batch loss: "reference" (render + autograd) or "fast" (fused numba kernel, CPU)
     gbuffer_cache_mb: float = 2048.0  # keep a level's records decoded (~113 B each) when they fit in this
+    # Memory (docs/reconstruction.md, "Memory budget"): the peak the plan must fit in, MB (0: the free
+    # memory alone); the plan sets the three levers below, in this order, until its estimate fits
+    memory_budget_mb: float = 0.0
+    # an Adam batch's loss and backward in chunks of at most this many records, the gradients summed
+    # (the same gradient up to rounding; the autograd graph of one chunk at a time); 0: the whole batch
+    batch_chunk_records: int = 0
+    # where the records live while fitting: "device" (with the maps) or "host" (CPU memory, pinned on a
+    # GPU; each batch's or pass chunk's records copied to the device as it is used). Same on the CPU
+    records_on: str = "device"
     silhouette_band: int = 3  # pixels this close to the mesh outline are not used
     ambient_tv_weight: float = 0.05  # total variation on k_a (mean absolute finite difference)
     ambient_l1_weight: float = 0.01  # L1 of k_a toward zero

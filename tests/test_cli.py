@@ -199,14 +199,17 @@ def test_estimate_over_free_memory_refuses_with_options_that_fit(synthetic_tiny_
     import polarface.jobs.plan as plan_mod
     from polarface.jobs.plan import make_plan
 
-    est = make_plan(load_capture(synthetic_tiny_capture), tmp_path / "x", preset="smoke", resolution=256).estimate
-    # free memory just under the estimate of the full run, above that of the video frames only
+    plan = make_plan(load_capture(synthetic_tiny_capture), tmp_path / "x", preset="smoke", resolution=256)
+    _, est, levers = plan_mod.fit_memory(plan.cfg, plan.steps, "cpu", 1.0)  # every memory lever set
+    assert levers
+    # free memory just under the estimate of the full run with every lever, above that of the video frames only
     monkeypatch.setattr(plan_mod, "free_memory_mb", lambda device: (est.peak_mb - 20) / plan_mod.MEMORY_HEADROOM)
     rc = main(["reconstruct", str(synthetic_tiny_capture), "--out", str(tmp_path / "run"), "--preset", "smoke",
                "--resolution", "256", "--quiet"])
     err = capsys.readouterr().err.strip()
     assert rc == 1 and len(err.splitlines()) == 1, err
     assert "exceeds the free memory" in err and "--ignore-memory-estimate" in err
+    assert "with the decoded-record cache off" in err  # the levers it tried
     assert "--ablate video_only" in err  # fewer records: fits
     assert not (tmp_path / "run").exists()
 

@@ -88,3 +88,26 @@ def test_reconstruct_with_solver_gn_on_cuda(synthetic_tiny_capture, tmp_path):
         for lv in ph["levels"]:
             h = lv["loss_history"]
             assert all(b <= a for a, b in zip(h, h[1:])) and h[-1] < h[0]
+
+
+def test_records_in_host_memory_give_the_same_fit_as_on_the_gpu(synthetic_tiny_capture, tmp_path):
+    """`FitConfig.records_on` "host" (pinned, copied a frame slice at a time) against "device", with the
+    decoded-record cache off and chunked batches (the memory levers): the same level losses and maps."""
+    from dataclasses import replace
+
+    from polarface.config import make_config
+    from polarface.io.images import read_image
+    from polarface.jobs.reconstruct import reconstruct
+
+    cfg = make_config("smoke", device="cuda", max_iterations=20, min_iterations=20, uncertainty="off")
+    runs = {}
+    for name, change in (("device", {}), ("host", {"records_on": "host", "gbuffer_cache_mb": 0.0}),
+                         ("chunks", {"records_on": "host", "batch_chunk_records": 5000})):
+        m = reconstruct(synthetic_tiny_capture, tmp_path / name, replace(cfg, **change), progress=False)
+        runs[name] = [lv.loss_history for ph in m.steps for lv in ph.levels]
+    assert runs["host"] == runs["device"]  # the same records decoded on the GPU: the same numbers
+    for a, b in zip(runs["chunks"], runs["device"]):
+        assert max(abs(x - y) / y for x, y in zip(a, b)) < 2e-2  # chunk sums: rounding, amplified by Adam (CPU: 4e-3)
+    a = read_image(tmp_path / "host" / "textures" / "diffuse_albedo.exr").pixels
+    b = read_image(tmp_path / "device" / "textures" / "diffuse_albedo.exr").pixels
+    assert (a == b).all()

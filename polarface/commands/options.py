@@ -84,3 +84,20 @@ def nonnegative_float(text: str) -> float:
     if not (v >= 0.0 and v != float("inf")):
         raise argparse.ArgumentTypeError(f"expected a finite number, 0 or more, got {text!r}")
     return v
+
+
+SIZE_UNITS_MB = {"": 1.0, "m": 1.0, "mb": 1.0, "mib": 1.0, "g": 1024.0, "gb": 1024.0, "gib": 1024.0}
+
+
+def size_mb(text: str) -> float:
+    """A memory size in MB (2**20 bytes): `6GB`, `6G`, `800MB`, `1.5gib` or a plain number of MB."""
+    t = text.strip().lower().replace(" ", "")
+    num = t.rstrip("abcdefghijklmnopqrstuvwxyz")
+    unit = t[len(num):]
+    try:
+        v = float(num)
+    except ValueError:
+        v = float("nan")
+    if unit not in SIZE_UNITS_MB or not (0.0 < v < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a size such as 6GB, 800MB or a number of MB, more than 0, got {text!r}")
+    return v * SIZE_UNITS_MB[unit]

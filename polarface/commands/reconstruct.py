@@ -16,6 +16,7 @@ from polarface.commands.options import (
     nonnegative_float,
     resolution_arg,
     show_progress,
+    size_mb,
 )
 from polarface.config import ABLATIONS, PRESETS
 
@@ -53,6 +54,8 @@ def run(a) -> None:
         overrides["normal_min_views"] = a.normal_min_views
     if a.uncertainty is not None:
         overrides["uncertainty"] = a.uncertainty
+    if a.memory_budget is not None:
+        overrides["memory_budget_mb"] = a.memory_budget
     if a.solver == "gn" and a.fit_exposure != "off":
         raise InputError(a.capture, "--solver gn cannot fit per-frame exposure yet", key="--fit-exposure",
                          expected="--fit-exposure off with --solver gn, or --solver adam")
@@ -80,8 +83,9 @@ def run(a) -> None:
         return
     if not plan.fits_memory and not a.ignore_memory_estimate:
         alts = memory_alternatives(plan)
-        raise Failure(f"the estimated peak memory ({plan.estimate.peak_mb:,.0f} MB) exceeds the free memory "
-                      f"({plan.free_mb:,.0f} MB) of this {'GPU' if plan.estimate.device == 'cuda' else 'machine'}",
+        levers = f" with {'; '.join(plan.levers)}" if plan.levers else ""
+        raise Failure(f"the estimated peak memory ({plan.estimate.peak_mb:,.0f} MB{levers}) exceeds "
+                      f"{plan.over_memory()}",
                       (("; ".join(alts) + "; or ") if alts else "fewer frames or a machine with more memory; or ")
                       + "--ignore-memory-estimate to run anyway (the estimate may be high)")
     handler = console_logging(a)
@@ -186,6 +190,11 @@ def add_parser(subparsers) -> None:
                         + ", ".join(k for k in ABLATIONS if k != "full") + " (docs/reconstruction.md) (default: none)")
     s.add_argument("--dry-run", action="store_true",
                    help="print the choices and the plan (estimated time and memory), then stop (default: off)")
+    s.add_argument("--memory-budget", type=size_mb, default=None, metavar="SIZE",
+                   help="the peak memory the run must fit in (GPU memory on a GPU, else resident memory), e.g. 6GB or "
+                        "800MB: the plan sets the memory levers (no decoded-record cache, batches in chunks, records in "
+                        "host memory, no uncertainty pass) until its estimate fits, or refuses; on a GPU the allocator "
+                        "is held to it (docs/reconstruction.md, \"Memory budget\") (default: none, the free memory)")
     s.add_argument("--ignore-memory-estimate", action="store_true",
                    help="run even when the estimated peak memory exceeds the free memory (default: off)")
     add_verbosity(s)

@@ -84,6 +84,10 @@ class GBuffer:
     def select(self, idx: torch.Tensor) -> "GBuffer":
         return GBuffer(**{k: getattr(self, k)[idx] for k in self.__dataclass_fields__})
 
+    def slice(self, start: int, stop: int) -> "GBuffer":
+        """Records start … stop − 1 (views, no copy)."""
+        return GBuffer(**{k: getattr(self, k)[start:stop] for k in self.__dataclass_fields__})
+
     @staticmethod
     def cat(parts: list["GBuffer"]) -> "GBuffer":
         return GBuffer(**{k: torch.cat([getattr(p, k) for p in parts]) for k in GBuffer.__dataclass_fields__})

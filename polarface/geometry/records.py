@@ -250,8 +250,20 @@ class Records:
     def select(self, idx: torch.Tensor) -> "Records":
         return Records(**{k: v[idx] for k, v in self.fields().items()})
 
-    def to(self, device) -> "Records":
-        return Records(**{k: v.to(device) for k, v in self.fields().items()})
+    def slice(self, start: int, stop: int) -> "Records":
+        """Records start … stop − 1 (views, no copy)."""
+        return Records(**{k: v[start:stop] for k, v in self.fields().items()})
+
+    def to(self, device, non_blocking: bool = False) -> "Records":
+        return Records(**{k: v.to(device, non_blocking=non_blocking) for k, v in self.fields().items()})
+
+    def pin_memory(self) -> "Records":
+        """A copy in page-locked host memory, from which copies to a GPU can run asynchronously."""
+        return Records(**{k: v.pin_memory() for k, v in self.fields().items()})
+
+    @property
+    def device(self) -> torch.device:
+        return self.tri.device
 
     @property
     def nbytes(self) -> int:

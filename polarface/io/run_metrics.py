@@ -155,6 +155,7 @@ class RunMetrics:
     # per frame index: [g] (fit_exposure "gain") or [r, g, b] ("gain_wb"), 1 for frames no step used; None: off
     frame_gain: list | None = None
     records: dict = field(default_factory=dict)  # always {} (a key kept for the format)
+    memory_budget_mb: float | None = None  # MB, the run's --memory-budget; None (key left out): none given
 
     def to_json(self) -> dict:
         d: dict = {"phases": [s.to_json() for s in self.steps], "records": self.records}
@@ -168,6 +169,8 @@ class RunMetrics:
                  diffuse_scale_parallel=self.diffuse_scale_parallel)
         if self.frame_gain is not None:
             d["frame_gain"] = self.frame_gain
+        if self.memory_budget_mb is not None:
+            d["memory_budget_mb"] = self.memory_budget_mb
         return d
 
     @classmethod
@@ -184,7 +187,8 @@ class RunMetrics:
             diffuse_scale_parallel=r.numbers("diffuse_scale_parallel"),
             evidence=EvidenceMetrics._read(r.sub("evidence")) if r.get("evidence", DICT, optional=True) is not None else None,
             warnings=warnings, frame_gain=r.get("frame_gain", LIST, optional=True),
-            records=r.get("records", DICT, optional=True) or {})
+            records=r.get("records", DICT, optional=True) or {},
+            memory_budget_mb=r.get("memory_budget_mb", FLOAT, optional=True))
 
     @classmethod
     def read(cls, path: str | Path) -> RunMetrics:

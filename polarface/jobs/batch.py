@@ -270,8 +270,8 @@ def _run(spec: RunSpec, run_dir: Path, status: _Status) -> dict:
         plan = make_plan(capture, run_dir, preset=preset, resolution=resolution, device=spec.device,
                          overrides=spec.overrides)
         if not plan.fits_memory:
-            raise Failure(f"the estimated peak memory ({plan.estimate.peak_mb:,.0f} MB) exceeds the free memory "
-                          f"({plan.free_mb:,.0f} MB) on {socket.gethostname()}",
+            raise Failure(f"the estimated peak memory ({plan.estimate.peak_mb:,.0f} MB) exceeds {plan.over_memory()} "
+                          f"on {socket.gethostname()}",
                           "a lower --resolution, or nodes with more memory")
         t = time.perf_counter()
         reconstruct(capture, run_dir, plan.cfg, resume=resume, progress=False, plan_text=format_plan(plan),

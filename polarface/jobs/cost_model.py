@@ -68,6 +68,18 @@ GN_IT_S_PER_TEXEL = 5.0e-6  # s per texel of the level, per pass (per-texel solv
 GN_RSS_B_PER_TEXEL = 720.0  # bytes per texel of the finest level: per-level sums (54 float32 channels in
 # the diffuse step), their total, the accepted point's copy
 GN_RSS_CHUNK_MB = 400.0  # one chunk of 131,072 records: G-buffer, Jacobians, the batched backward's graph
+# Memory levers (`FitConfig.memory_budget_mb`; docs/reconstruction.md, "Memory budget"). The fitted
+# RSS_B_PER_RECORD holds the decoded G-buffer cache where the default cache (DEFAULT_CACHE_MB) kept it; the
+# levers subtract what they save from it:
+GBUFFER_B_PER_RECORD = 113  # a decoded record (geometry.gbuffer.GBUFFER_BYTES_PER_RECORD), the level's cache
+DEFAULT_CACHE_MB = 2048.0  # FitConfig.gbuffer_cache_mb's default, with which the RSS constants were fitted
+RECORD_B = 24  # a compact record (geometry.records.RECORD_DTYPE)
+DECODE_CHUNK_RECORDS = 2**21  # records kept on the host: level_data copies and decodes this many at a time
+# measured 2026-12-18 on cpu-2c, one thread (the 24-frame 1024² point): decoding 1 M records 0.40 CPU-s;
+# a batch of 62,864 records in 4 chunks against 1: +0.27 CPU-s at 1024² (the maps and their pyramids again
+# for each further chunk, with their backward)
+DECODE_S_PER_RECORD = 0.40e-6  # s per batch record, each iteration, where the G-buffer cache is off
+CHUNK_S_PER_TEXEL = 0.09e-6  # s per texel of the level for every chunk of a batch after the first
 MODEL_SOURCE = ("fitted to benchmarks.speed on one contended core of cpu-2c (docs/benchmarks.md): an idle "
                 "machine with more threads is up to ~2-3x faster; GPU: scaled to the paper's reported 90 min, "
                 "not measured")
@@ -119,20 +131,47 @@ class Estimate:
         return self.ray_cast_s + self.setup_s + self.fit_s_max
 
 
-def seconds_per_iteration(batch_records: float, resolution: int, device: str = "cpu", solver: str = "adam") -> float:
+@dataclass(frozen=True)
+class MemoryLevers:
+    """The run's memory settings (`FitConfig.gbuffer_cache_mb`, `batch_chunk_records`, `records_on`)."""
+
+    gbuffer_cache_mb: float = DEFAULT_CACHE_MB
+    batch_chunk_records: int = 0
+    records_on: str = "device"
+
+    @classmethod
+    def of(cls, cfg) -> "MemoryLevers":
+        return cls(cfg.gbuffer_cache_mb, cfg.batch_chunk_records, cfg.records_on)
+
+
+def cached(records: float, cache_mb: float) -> bool:
+    """Whether a level of `records` keeps its decoded G-buffer (`optim.fit.level_data`'s rule)."""
+    return records * GBUFFER_B_PER_RECORD <= cache_mb * 2**20
+
+
+def seconds_per_iteration(batch_records: float, resolution: int, device: str = "cpu", solver: str = "adam",
+                          levers: MemoryLevers = MemoryLevers(), level_records: float = 0.0) -> float:
     if solver == "gn":
         s = GN_IT_S_PER_RECORD * batch_records + GN_IT_S_PER_TEXEL * resolution * resolution
     else:
         s = IT_S_PER_RECORD * batch_records + IT_S_PER_TEXEL * resolution * resolution
+        if levers.batch_chunk_records > 0 and batch_records > levers.batch_chunk_records:
+            chunks = -(-batch_records // levers.batch_chunk_records)
+            s += (chunks - 1) * CHUNK_S_PER_TEXEL * resolution * resolution
+    if not cached(level_records, levers.gbuffer_cache_mb) and cached(level_records, DEFAULT_CACHE_MB):
+        s += DECODE_S_PER_RECORD * batch_records  # the fitted constants include decoding where the cache was off
     return s / GPU_SPEEDUP if device == "cuda" else s
 
 
 def estimate(steps: list[StepWork] | tuple[StepWork, ...], final_resolution: int, device: str = "cpu",
-             uncertainty: bool = False) -> Estimate:
+             uncertainty: bool = False, levers: MemoryLevers = MemoryLevers()) -> Estimate:
     """Time and peak memory of fitting `steps` (device "cpu" or "cuda"). `uncertainty`: each step ends with
     one Gauss-Newton pass over its last level's records (textures/uncertainty.exr), costed as a `gn`
     iteration; its memory (a record chunk's Jacobians, the per-texel sums) comes after the step's Adam
-    batches are freed, so the peak is the larger of the two."""
+    batches are freed, so the peak is the larger of the two. `levers`: the memory settings — the G-buffer
+    cache off saves its 113 B a record of the largest level where the default cache would have kept it
+    (and costs decoding each batch); batches in chunks hold one chunk's autograd graph (and cost the maps'
+    pyramids again per chunk); records on the host (GPU) leave the device the cache and one decoding chunk."""
     gpu = device == "cuda"
     ray = sum(RAY_S_PER_FRAME * s.frames + RAY_S_PER_RECORD * s.records for s in steps)
     setup = sum(SETUP_S_PER_RECORD * s.records * len(s.levels) for s in steps)
@@ -144,15 +183,22 @@ def estimate(steps: list[StepWork] | tuple[StepWork, ...], final_resolution: int
         for lv in s.levels:
             if lv.frames == 0:
                 continue
-            sit = seconds_per_iteration(lv.batch_records, lv.resolution, device, lv.solver)
+            sit = seconds_per_iteration(lv.batch_records, lv.resolution, device, lv.solver, levers, lv.records)
             c = LevelCost(lv.resolution, sit, sit * lv.min_iterations, sit * lv.max_iterations)
             levels.append((s.name, c))
             fit_min += c.seconds_min
             fit_max += c.seconds_max
     step_records = max((s.records for s in steps), default=0.0)
     batch = max((lv.batch_records for s in steps for lv in s.levels if lv.solver != "gn"), default=0.0)
-    peak = (RSS_B_PER_RECORD * step_records + RSS_B_PER_BATCH_RECORD * batch
-            + RSS_B_PER_TEXEL * final_resolution ** 2) / 2**20
+    if levers.batch_chunk_records > 0:
+        batch = min(batch, levers.batch_chunk_records)
+    level_records = max((lv.records for s in steps for lv in s.levels), default=0.0)
+    cache_b = GBUFFER_B_PER_RECORD * level_records if cached(level_records, levers.gbuffer_cache_mb) else 0.0
+    default_cache_b = GBUFFER_B_PER_RECORD * level_records if cached(level_records, DEFAULT_CACHE_MB) else 0.0
+    records_b = RSS_B_PER_RECORD * step_records - default_cache_b + cache_b
+    if gpu and levers.records_on == "host":  # the device keeps the cache and one decoding chunk at a time
+        records_b = min(records_b, cache_b + min(level_records, DECODE_CHUNK_RECORDS) * (RECORD_B + GBUFFER_B_PER_RECORD))
+    peak = (records_b + RSS_B_PER_BATCH_RECORD * batch + RSS_B_PER_TEXEL * final_resolution ** 2) / 2**20
     gn_extra = GN_RSS_CHUNK_MB + GN_RSS_B_PER_TEXEL * final_resolution ** 2 / 2**20
     if any(lv.solver == "gn" for s in steps for lv in s.levels):
         peak += gn_extra
@@ -162,7 +208,7 @@ def estimate(steps: list[StepWork] | tuple[StepWork, ...], final_resolution: int
         for s in steps:
             top = s.levels[-1] if s.levels else None
             if top is not None and top.frames:
-                sit = seconds_per_iteration(top.records, top.resolution, device, "gn")
+                sit = seconds_per_iteration(top.records, top.resolution, device, "gn", levers, top.records)
                 fit_min += sit
                 fit_max += sit
     if not gpu:

@@ -29,6 +29,7 @@ GPU_PRESET = "paper"  # --preset auto on a CUDA device
 MIN_KEPT_FRACTION = 0.10  # --resolution auto: a level is supported when this share of a step's records ...
 # ... and at least batch_frames frames (or all, if fewer) keep a weight (l < 1) there
 MEMORY_HEADROOM = 0.9  # refuse when the estimate exceeds this share of the free memory
+CHUNK_STEP = 16384  # the memory lever's batch chunks: a multiple of this many records, at least one
 
 
 @dataclass(frozen=True)
@@ -42,10 +43,76 @@ class Plan:
     free_mb: float | None
     val_frames: int
     surveys: dict[int, FrameSurvey]  # every training frame
+    levers: tuple[str, ...] = ()  # the memory levers the plan set to fit the limit, in words
+
+    @property
+    def limit_mb(self) -> float | None:
+        """The memory the run must fit in: --memory-budget, and MEMORY_HEADROOM of the free memory."""
+        return memory_limit_mb(self.cfg.memory_budget_mb, self.free_mb)
 
     @property
     def fits_memory(self) -> bool:
-        return self.free_mb is None or self.estimate.peak_mb <= MEMORY_HEADROOM * self.free_mb
+        return self.limit_mb is None or self.estimate.peak_mb <= self.limit_mb
+
+    def over_memory(self) -> str:
+        """What the estimate exceeds, in words (for the refusal)."""
+        free = None if self.free_mb is None else MEMORY_HEADROOM * self.free_mb
+        where = "GPU" if self.estimate.device == "cuda" else "machine"
+        if self.cfg.memory_budget_mb > 0 and (free is None or self.cfg.memory_budget_mb <= free):
+            return f"--memory-budget {self.cfg.memory_budget_mb:,.0f} MB"
+        return f"the free memory ({self.free_mb:,.0f} MB) of this {where}"
+
+
+def memory_limit_mb(budget_mb: float, free_mb: float | None) -> float | None:
+    limits = [x for x in (budget_mb if budget_mb > 0 else None,
+                          None if free_mb is None else MEMORY_HEADROOM * free_mb) if x is not None]
+    return min(limits) if limits else None
+
+
+def cost(steps, cfg: FitConfig, device: str) -> cost_model.Estimate:
+    """The cost model's estimate for `cfg` (its uncertainty pass and memory levers included)."""
+    return cost_model.estimate(steps, cfg.resolution, device, uncertainty=uncertainty_wanted(cfg),
+                               levers=cost_model.MemoryLevers.of(cfg))
+
+
+def fit_memory(cfg: FitConfig, steps, device: str, limit_mb: float | None
+               ) -> tuple[FitConfig, cost_model.Estimate, tuple[str, ...]]:
+    """Set the memory levers, in this order, until the estimate fits `limit_mb` (or none is left): the
+    decoded-record cache off; Adam's batches through the loss in chunks; on a GPU the records kept in host
+    memory; no uncertainty pass (where it is `auto`). Each lever leaves the fit's results as they are
+    (chunks: up to rounding) and costs time. Returns the config, its estimate and the levers set, in words."""
+    est = cost(steps, cfg, device)
+    said: list[str] = []
+    if limit_mb is None or est.peak_mb <= limit_mb:
+        return cfg, est, ()
+    trials = []
+    if cost_model.cached(max((lv.records for s in steps for lv in s.levels), default=0.0), cfg.gbuffer_cache_mb):
+        trials.append(("the decoded-record cache off (each batch decoded again)", {"gbuffer_cache_mb": 0.0}))
+    if cfg.solver != "gn" and cfg.batch_chunk_records == 0:
+        trials.append(("chunk", {}))
+    if device == "cuda" and cfg.records_on == "device":
+        trials.append(("the records in host memory (copied to the GPU a batch at a time)", {"records_on": "host"}))
+    if cfg.uncertainty == "auto" and uncertainty_wanted(cfg):
+        trials.append(("no uncertainty.exr (--uncertainty on to insist)", {"uncertainty": "off"}))
+    for _ in range(2):  # a lever that lowers nothing yet (another term is the peak) may after the next ones
+        for what, change in list(trials):
+            if what == "chunk":
+                batch = max((lv.batch_records for s in steps for lv in s.levels), default=0.0)
+                per = cost_model.RSS_B_PER_BATCH_RECORD / 2**20
+                chunk = max(int((batch * per - (est.peak_mb - limit_mb)) / per) // CHUNK_STEP * CHUNK_STEP, CHUNK_STEP)
+                if chunk >= batch:
+                    continue
+                what, change = f"batches through the loss in chunks of {chunk:,} records", {"batch_chunk_records": chunk}
+            trial = replace(cfg, **change)
+            trial_est = cost(steps, trial, device)
+            if trial_est.peak_mb >= est.peak_mb:
+                continue
+            trials = [t for t in trials if t[1] != change and not (t[0] == "chunk" and "batch_chunk_records" in change)]
+            cfg, est = trial, trial_est
+            said.append(what)
+            if est.peak_mb <= limit_mb:
+                return cfg, est, tuple(said)
+    return cfg, est, tuple(said)
 
 
 def free_memory_mb(device: str) -> float | None:
@@ -189,16 +256,18 @@ def make_plan(capture: Capture, out: Path, *, preset: str = "auto", resolution: 
                 f"{100 * MIN_KEPT_FRACTION:.0f} % and {cfg.schedule.batch_frames} frames): --resolution auto picks "
                 f"the finest level the capture supports")
     choices.append(("resolution", str(r), why))
-    est = cost_model.estimate(steps, cfg.resolution, "cuda" if is_gpu else "cpu", uncertainty=uncertainty_wanted(cfg))
+    free = free_memory_mb(dev)
+    cfg, est, levers = fit_memory(cfg, steps, "cuda" if is_gpu else "cpu", memory_limit_mb(cfg.memory_budget_mb, free))
     val = sum(1 for f in capture.frames if f.split == "val")
-    return Plan(cfg, steps, est, tuple(choices), capture, Path(out), free_memory_mb(dev), val, surveys)
+    return Plan(cfg, steps, est, tuple(choices), capture, Path(out), free, val, surveys, levers)
 
 
 def memory_alternatives(plan: Plan) -> list[str]:
-    """Options that would bring the estimate under the free memory, each with its estimate."""
-    if plan.free_mb is None:
+    """Options that would bring the estimate under the memory limit (`Plan.limit_mb`), each with its estimate
+    (the memory levers set as they would be)."""
+    limit = plan.limit_mb
+    if limit is None:
         return []
-    limit = MEMORY_HEADROOM * plan.free_mb
     out = []
     r = plan.cfg.resolution // 2
     trials = []
@@ -214,7 +283,7 @@ def memory_alternatives(plan: Plan) -> list[str]:
         steps = steps_for(plan.capture, cfg, plan.surveys)
         if any(s.frames == 0 for s in steps):
             continue
-        est = cost_model.estimate(steps, cfg.resolution, plan.estimate.device, uncertainty=uncertainty_wanted(cfg))
+        _, est, _ = fit_memory(cfg, steps, plan.estimate.device, limit)
         if est.peak_mb <= limit:
             out.append(f"{flag} (~{_mb(est.peak_mb)})")
             resolution_found = resolution_found or flag.startswith("--resolution")
@@ -276,8 +345,12 @@ def format_plan(plan: Plan) -> str:
                  f"(ray casting {_dur(est.ray_cast_s)}, setup {_dur(est.setup_s)}, fitting "
                  f"{span(est.fit_s_min, est.fit_s_max)})")
     free = "free: unknown" if plan.free_mb is None else f"free: {_mb(plan.free_mb)}"
+    if cfg.memory_budget_mb > 0:
+        free = f"budget {_mb(cfg.memory_budget_mb)}, {free}"
     what = "GPU memory" if est.device == "cuda" else "resident memory"
     lines.append(f"  memory      ~{_mb(est.peak_mb)} peak {what} ({free})")
+    if plan.levers:
+        lines.append(f"  to fit      {'; '.join(plan.levers)}")
     lines.append(f"  estimates   {cost_model.MODEL_SOURCE}")
     rec_mb = sum(s.records for s in plan.steps) * 24 / 2**20
     lines.append(f"  writes      {plan.out}/: textures/, material.json, mesh.obj, config.json, metrics.json, "

@@ -93,7 +93,9 @@ def check_run_dir(out: Path, cfg: FitConfig | None, resume: bool, load: bool = T
         if missing:
             raise InputError(ckpt, f"not a polarface checkpoint (no {', '.join(sorted(missing))})",
                              expected="a checkpoint written by polarface reconstruct")
-        same = {"device": cfg.device, "checkpoint_minutes": cfg.checkpoint_minutes}  # may differ on resume
+        # may differ on resume: where it runs, and the memory levers (the same results, up to rounding)
+        same = {k: getattr(cfg, k) for k in ("device", "checkpoint_minutes", "memory_budget_mb", "gbuffer_cache_mb",
+                                             "batch_chunk_records", "records_on")}
         if replace(saved, **same) != replace(cfg, **same):
             raise InputError(out / "config.json", "the run was started with a different configuration",
                              expected="the same preset and options as the interrupted run")
@@ -163,6 +165,9 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
     write_text_atomic(out / "config.json", cfg.dumps() + "\n")
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
+        if cfg.memory_budget_mb > 0:  # torch's allocator refuses past the budget: an out-of-memory error, not more
+            total = torch.cuda.get_device_properties(device).total_memory / 2**20
+            torch.cuda.set_per_process_memory_fraction(min(1.0, cfg.memory_budget_mb / total), device)
     log.info("capture %s: %d frames; config %s", capture.manifest.path, len(capture.frames), cfg.preset)
     mesh_t = MeshTensors.from_mesh(capture.mesh, device)
     frames_t = FrameTable.from_frames(capture.frames, device)
@@ -221,7 +226,9 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
         records = build_capture_records(capture, ids, CastOptions(silhouette_band=cfg.silhouette_band,
                                                                   drop_clipped=cfg.drop_clipped),
                                      use_attenuation=cfg.use_attenuation, cache_dir=out / "cache" / "records",
-                                     progress=progress, caster=caster, clipped=clipped).to(device)
+                                     progress=progress, caster=caster, clipped=clipped)
+        if cfg.records_on == "device":  # else they stay on the host; each batch's are copied over (level_data)
+            records = records.to(device)
         if sum(clipped.values()):
             log.info("%s: %d clipped pixels in %d frames %s", phase.name, sum(clipped.values()),
                      sum(1 for v in clipped.values() if v), "not used" if cfg.drop_clipped else "used (drop_clipped off)")
@@ -284,7 +291,7 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
         del records
 
     evidence_summary = _write_outputs(capture, out, cfg, variables, evidence, views_map, uncertainty_map)
-    warns = [w for w in (views_warning(steps),) if w]
+    warns = [w for w in (views_warning(steps), budget_warning(cfg, device)) if w]
     for w in warns:
         log.warning("%s", w)
     metrics = RunMetrics(
@@ -297,7 +304,8 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
         diffuse_scale_parallel=variables.tensors["diffuse_scale_parallel"].detach().tolist(),
         # per frame index; 1 for frames no step used (val)
         frame_gain=(variables.tensors["frame_gain"].detach().cpu().tolist() if "frame_gain" in variables.tensors
-                    else None))
+                    else None),
+        memory_budget_mb=cfg.memory_budget_mb or None)
     write_json_atomic(out / "metrics.json", metrics.to_json())
     run_state.finish(out)  # last: marks the run directory finished
     log.info("done: %s", out)
@@ -339,6 +347,19 @@ def views_warning(steps: list[StepMetrics]) -> str | None:
             return (head + "its normal map may be worse than the mesh's own normals; capture more views (the "
                     "paper had dozens per texel), or pass --normal-min-views 3")
     return None
+
+
+def budget_warning(cfg: FitConfig, device: torch.device) -> str | None:
+    """One line when the measured peak (CUDA's allocated memory, or the process's resident memory) went past
+    `--memory-budget`: the plan's estimate, which chose the memory levers, was low for this run."""
+    if cfg.memory_budget_mb <= 0:
+        return None
+    peak = cuda_peak_mb(device) if device.type == "cuda" else peak_rss_mb()
+    if peak is None or peak <= cfg.memory_budget_mb:
+        return None
+    return (f"the peak memory, {peak:,.0f} MB, went past --memory-budget {cfg.memory_budget_mb:,.0f} MB: the plan's "
+            "estimate was low for this capture; set a smaller budget (the plan then chooses more of the memory levers, "
+            "docs/reconstruction.md) or a lower --resolution")
 
 
 def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVariables,

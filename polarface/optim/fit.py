@@ -62,16 +62,22 @@ class LevelData:
         return self.views >= min_views
 
     def batch(self, which: torch.Tensor, mesh: MeshTensors, frames: FrameTable) -> GBuffer:
-        """The decoded records of the frames at positions `which` (from the cache, or decoded now)."""
-        idx = torch.cat([torch.arange(int(s), int(s) + int(c), device=self.records.tri.device)
-                         for s, c in zip(self.starts[which], self.counts[which])])
-        return self.decoded(idx, mesh, frames)
-
-    def decoded(self, idx: torch.Tensor, mesh: MeshTensors, frames: FrameTable) -> GBuffer:
-        """The decoded records at positions `idx` (from the cache, or decoded now)."""
+        """The decoded records of the frames at positions `which` (from the cache, or decoded now). A
+        frame's records are contiguous, so records kept on the host (`FitConfig.records_on`) are copied
+        to the mesh's device frame by frame, slices of pinned memory, without a gather on the host."""
+        spans = [(int(s), int(s) + int(c)) for s, c in zip(self.starts[which], self.counts[which])]
         if self.gbuffer is not None:
-            return self.gbuffer.select(idx)
-        return decode(self.records.select(idx), mesh, frames)
+            dev = self.gbuffer.uv.device
+            return self.gbuffer.select(torch.cat([torch.arange(a, b, device=dev) for a, b in spans]))
+        dev = mesh.positions.device
+        parts = [self.records.slice(a, b).to(dev, non_blocking=True) for a, b in spans]
+        return decode(Records.cat(parts) if len(parts) != 1 else parts[0], mesh, frames)
+
+    def decoded_range(self, start: int, stop: int, mesh: MeshTensors, frames: FrameTable) -> GBuffer:
+        """The decoded records start … stop − 1 (from the cache, or copied to the mesh's device and decoded)."""
+        if self.gbuffer is not None:
+            return self.gbuffer.select(torch.arange(start, stop, device=self.gbuffer.uv.device))
+        return decode(self.records.slice(start, stop).to(mesh.positions.device, non_blocking=True), mesh, frames)
 
 
 def texel_tile_key(records: Records, mesh: MeshTensors, resolution: int, tile: int = 16) -> torch.Tensor:
@@ -82,38 +88,43 @@ def texel_tile_key(records: Records, mesh: MeshTensors, resolution: int, tile: i
     r = resolution
     keys = []
     for s in range(0, len(records), 1 << 21):
-        part = records.select(torch.arange(s, min(len(records), s + (1 << 21)), device=records.tri.device))
+        part = records.slice(s, min(len(records), s + (1 << 21))).to(mesh.uvs.device)
         b1, b2 = part.barycentrics(mesh.uvs.dtype)
         f = mesh.faces[part.tri.long()]
         uv = mesh.uvs[f[:, 0]] * (1.0 - b1 - b2)[:, None] + mesh.uvs[f[:, 1]] * b1[:, None] + mesh.uvs[f[:, 2]] * b2[:, None]
         x = (uv[:, 0] * r).long().clamp(0, r - 1)
         y = ((1.0 - uv[:, 1]) * r).long().clamp(0, r - 1)
         tiles_x = (r + tile - 1) // tile
-        keys.append(((y // tile) * tiles_x + x // tile) * (tile * tile) + (y % tile) * tile + x % tile)
-    return torch.cat(keys) if keys else torch.zeros(0, dtype=torch.long, device=records.tri.device)
+        keys.append((((y // tile) * tiles_x + x // tile) * (tile * tile) + (y % tile) * tile + x % tile).to(records.device))
+    return torch.cat(keys) if keys else torch.zeros(0, dtype=torch.long, device=records.device)
 
 
 def level_data(records: Records, resolution: int, mip_selection: bool, mesh: MeshTensors,
                frames: FrameTable, cache_mb: float = 0.0, count_views: bool = False) -> LevelData:
     """The level's records (weight can be > 0) sorted by frame and, within a frame, by texel tile
     (`texel_tile_key`), their per-texel evidence, and — when they fit in `cache_mb` — their decoded
-    G-buffer, so iterations skip decoding. `count_views`: also the frames that see each texel (`views`)."""
+    G-buffer, so iterations skip decoding. `count_views`: also the frames that see each texel (`views`).
+    The records stay where they are (`FitConfig.records_on`: on the host they are pinned when the mesh
+    is on a GPU); decoding, the evidence, the views and the cache are on the mesh's device."""
+    dev = mesh.positions.device
     keep = usable_at_level(records.log2_footprint, resolution, mip_selection)
     rec = records.select(torch.nonzero(keep, as_tuple=True)[0])
     frame = rec.frame_ids()
     key = texel_tile_key(rec, mesh, resolution)
     order = torch.argsort(frame * (int(key.max()) + 1 if len(key) else 1) + key, stable=True)
     rec = rec.select(order)
+    if rec.device.type == "cpu" and dev.type == "cuda":
+        rec = rec.pin_memory()
     ids, counts = torch.unique_consecutive(frame[order], return_counts=True)
     starts = torch.cumsum(counts, 0) - counts
-    evidence = torch.zeros(resolution, resolution, dtype=torch.float32, device=rec.tri.device)
-    views = torch.zeros(resolution * resolution, dtype=torch.int32, device=rec.tri.device) if count_views else None
-    rec_frame = rec.frame_ids().long() if count_views else None
+    evidence = torch.zeros(resolution, resolution, dtype=torch.float32, device=dev)
+    views = torch.zeros(resolution * resolution, dtype=torch.int32, device=dev) if count_views else None
     keep_decoded = len(rec) * GBUFFER_BYTES_PER_RECORD <= cache_mb * 2**20
     parts = []
     chunk = 1 << 21
     for s in range(0, len(rec), chunk):
-        gb = decode(rec.select(torch.arange(s, min(len(rec), s + chunk), device=rec.tri.device)), mesh, frames)
+        part = rec.slice(s, min(len(rec), s + chunk)).to(dev, non_blocking=True)
+        gb = decode(part, mesh, frames)
         w = observation_weight(gb.normal, gb.w_o, gb.log2_footprint, resolution, mip_selection)
         evidence += texel_weights(gb.uv, w, resolution)
         # views: distinct (frame, nearest texel) pairs of this chunk. Records are sorted by frame and,
@@ -121,7 +132,7 @@ def level_data(records: Records, resolution: int, mip_selection: bool, mesh: Mes
         # texels both halves reach (a tile border): an upper bound, exact for frames within a chunk
         if count_views:
             tex = nearest_texel(gb.uv, resolution)[w.reshape(-1) > 0]
-            fr = rec_frame[s:s + len(gb.uv)][w.reshape(-1) > 0]
+            fr = part.frame_ids()[w.reshape(-1) > 0]
             pairs = torch.unique(fr * (resolution * resolution) + tex)
             views.index_add_(0, pairs % (resolution * resolution), torch.ones_like(pairs, dtype=torch.int32))
         if keep_decoded:
@@ -165,6 +176,32 @@ def converged(history: list[float], cfg: FitConfig) -> bool:
     return (prev - last) < s.rel_tol * abs(prev)
 
 
+def batch_backward(variables: FitVariables, gb: GBuffer, light_rgb: torch.Tensor, cfg: FitConfig, resolution: int,
+                   backend: str, ambient_trains: bool) -> torch.Tensor:
+    """One batch's loss (eq. 6; plus the ambient map's TV and L1 when it trains), its gradients added to the
+    variables' `.grad`; returns the loss, detached. With `FitConfig.batch_chunk_records` > 0 the batch goes
+    through the loss and backward in chunks of that many records, each chunk's mean weighted by its share
+    of the batch's records: the same loss and gradients up to rounding, with one chunk's autograd graph
+    (~1.5 kB a record on the reference backend) alive at a time instead of the whole batch's."""
+    n = len(gb)
+    step = cfg.batch_chunk_records if 0 < cfg.batch_chunk_records < n else max(n, 1)
+    total = None
+    for s in range(0, max(n, 1), step):  # the variables' derived tensors afresh for each chunk's graph
+        part = gb if step >= n else gb.slice(s, min(n, s + step))
+        material = variables.material(cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel)
+        loss = batch_loss(variables.textures(), part, material, variables.lighting(light_rgb), resolution,
+                          mip_selection=cfg.coarse_to_fine, filtering=cfg.filtering, backend=backend,
+                          gain=variables.frame_gain(part.frame))
+        if step < n:
+            loss = loss * (len(part) / n)
+        if ambient_trains and s == 0:
+            ka = variables.tensors["ambient"]
+            loss = loss + cfg.ambient_tv_weight * total_variation(ka) + cfg.ambient_l1_weight * l1_toward_zero(ka)
+        loss.backward()
+        total = loss.detach() if total is None else total + loss.detach()
+    return total
+
+
 def fit_level(variables: FitVariables, phase: Phase, data: LevelData, mesh: MeshTensors, frames: FrameTable,
               light_rgb: torch.Tensor, cfg: FitConfig, resolution: int, *, state: LevelState, seed: int,
               checkpoint=None, stop_check=None, stop_requested=None, progress: bool = True,
@@ -186,7 +223,6 @@ def fit_level(variables: FitVariables, phase: Phase, data: LevelData, mesh: Mesh
     cover = data.touched.to(variables.tensors["diffuse_albedo"].dtype)
     free = data.normal_free(cfg.normal_min_views) if "normal" in phase.trainable else None
     normal_cover = cover if free is None else cover * free.to(cover.dtype)
-    mip_sel = cfg.coarse_to_fine
     backend = resolve_backend(cfg.backend, cover.device)
     n_frames = len(data.frame_ids)
     t0 = time.perf_counter()
@@ -199,15 +235,8 @@ def fit_level(variables: FitVariables, phase: Phase, data: LevelData, mesh: Mesh
             g["lr"] = sched.lr0 * 10.0 ** (-sched.lr_decay * t)
         which = torch.randperm(n_frames, generator=gen)[: sched.batch_frames]
         gb = data.batch(which.to(data.starts.device), mesh, frames)
-        loss = batch_loss(variables.textures(), gb,
-                          variables.material(cfg.lobe_exponents, cfg.lobes_normalized, cfg.f0, cfg.use_fresnel),
-                          variables.lighting(light_rgb), resolution, mip_selection=mip_sel,
-                          filtering=cfg.filtering, backend=backend, gain=variables.frame_gain(gb.frame))
-        if "ambient" in phase.trainable:
-            ka = variables.tensors["ambient"]
-            loss = loss + cfg.ambient_tv_weight * total_variation(ka) + cfg.ambient_l1_weight * l1_toward_zero(ka)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        loss = batch_backward(variables, gb, light_rgb, cfg, resolution, backend, "ambient" in phase.trainable)
         with torch.no_grad():
             for k in phase.trainable:  # texels no record touches keep their value (normals: too few views)
                 if k in TEXTURE_NAMES and variables.tensors[k].grad is not None:

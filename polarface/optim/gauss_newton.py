@@ -111,7 +111,7 @@ class NormalEquations:
 def _record_chunks(data: LevelData, mesh: MeshTensors, frames: FrameTable):
     n = len(data.records)
     for s in range(0, n, CHUNK_RECORDS):
-        yield data.decoded(torch.arange(s, min(n, s + CHUNK_RECORDS), device=data.records.tri.device), mesh, frames)
+        yield data.decoded_range(s, min(n, s + CHUNK_RECORDS), mesh, frames)
 
 
 def _residual(variables: FitVariables, layout: Layout, gb: GBuffer, samples: dict, light_rgb: torch.Tensor,
