@@ -279,3 +279,25 @@ def test_shadowed_pixels_are_dropped():
     # The occluder itself is lit (records on it survive) and nothing is dropped with a co-located light.
     assert np.any(rec["tri"] >= 2)
     assert len(build_frame_records(caster, mesh, cam, cam.centre, 0, options=BAND0, hits=hits)) == W * H
+
+
+def test_frames_cast_by_worker_processes_give_the_same_records(synthetic_tiny_capture, tmp_path):
+    """`build_capture_records(..., workers=2)`: the frames cast in two forkserver processes give the serial
+    records byte for byte, in the order asked (a frame listed twice, an unsorted list); what the workers
+    cast is cached, and the cache is read back."""
+    from polarface.geometry.capture_geometry import load_capture
+    from polarface.geometry.capture_records import MIN_FRAMES_PER_WORKER, build_capture_records
+
+    cap = load_capture(synthetic_tiny_capture)
+    ids = [f.index for f in cap.frames if f.split == "train"][: 2 * MIN_FRAMES_PER_WORKER + 1]
+    ids = ids[::-1] + ids[:1]
+    serial_clipped, par_clipped = {}, {}
+    serial = build_capture_records(cap, ids, progress=False, clipped=serial_clipped)
+    par = build_capture_records(cap, ids, progress=False, workers=2, cache_dir=tmp_path / "cache",
+                                clipped=par_clipped)
+    for k, v in serial.fields().items():
+        assert torch.equal(v, getattr(par, k)), k
+    assert par_clipped == serial_clipped
+    assert len(list((tmp_path / "cache").glob("*.npy"))) == len(set(ids))
+    again = build_capture_records(cap, ids, progress=False, workers=2, cache_dir=tmp_path / "cache")
+    assert all(torch.equal(v, getattr(again, k)) for k, v in serial.fields().items())

@@ -101,3 +101,16 @@ def size_mb(text: str) -> float:
     if unit not in SIZE_UNITS_MB or not (0.0 < v < float("inf")):
         raise argparse.ArgumentTypeError(f"expected a size such as 6GB, 800MB or a number of MB, more than 0, got {text!r}")
     return v * SIZE_UNITS_MB[unit]
+
+
+def workers_arg(text: str):
+    """`auto` or a count of worker processes, 1 or more."""
+    if text == "auto":
+        return text
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected auto or a number of processes, 1 or more, got {text!r}")
+    return v

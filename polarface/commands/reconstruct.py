@@ -17,6 +17,7 @@ from polarface.commands.options import (
     resolution_arg,
     show_progress,
     size_mb,
+    workers_arg,
 )
 from polarface.config import ABLATIONS, PRESETS
 
@@ -42,6 +43,7 @@ def run(a) -> None:
     from polarface.errors import InputError
     from polarface.failures import Failure, append_trace, explain
     from polarface.geometry.capture_geometry import load_capture
+    from polarface.geometry.capture_records import cast_workers
     from polarface.jobs.plan import format_plan, make_plan, memory_alternatives, span
     from polarface.jobs.reconstruct import check_run_dir, reconstruct
 
@@ -91,7 +93,8 @@ def run(a) -> None:
     handler = console_logging(a)
     try:
         metrics = reconstruct(capture, a.out, plan.cfg, resume=a.resume, progress=show_progress(a),
-                              plan_text=text, allow_outside_paths=a.allow_outside_paths)
+                              plan_text=text, allow_outside_paths=a.allow_outside_paths,
+                              cast_workers=cast_workers() if a.cast_workers == "auto" else a.cast_workers)
     except Exception as e:
         from polarface.errors import OutputError
         from polarface.stop_signals import StopRequested
@@ -195,6 +198,9 @@ def add_parser(subparsers) -> None:
                         "800MB: the plan sets the memory levers (no decoded-record cache, batches in chunks, records in "
                         "host memory, no uncertainty pass) until its estimate fits, or refuses; on a GPU the allocator "
                         "is held to it (docs/reconstruction.md, \"Memory budget\") (default: none, the free memory)")
+    s.add_argument("--cast-workers", type=workers_arg, default=1, metavar="N|auto",
+                   help="ray-cast the frames in N worker processes (auto: one a CPU, at most 16); the same records; "
+                        "on cpu-2c it was slower (docs/benchmarks.md) (default: 1, in this process)")
     s.add_argument("--ignore-memory-estimate", action="store_true",
                    help="run even when the estimated peak memory exceeds the free memory (default: off)")
     add_verbosity(s)

@@ -6,6 +6,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
+import multiprocessing
+import os
+import signal
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict
 from pathlib import Path
 
@@ -18,9 +24,12 @@ from polarface.geometry.records import (
     RECORD_DTYPE,
     CastOptions,
     Records,
+    TriangleTables,
     build_frame_records,
 )
 from polarface.progress import progress as progress_bar
+
+log = logging.getLogger(__name__)
 
 
 def _cache_key(capture: Capture, index: int, options: CastOptions, use_attenuation: bool) -> str:
@@ -36,7 +45,8 @@ def _cache_key(capture: Capture, index: int, options: CastOptions, use_attenuati
 
 
 def frame_records(capture: Capture, caster: EmbreeCaster, index: int, options: CastOptions,
-                  use_attenuation: bool = True, counts: dict | None = None) -> np.ndarray:
+                  use_attenuation: bool = True, counts: dict | None = None,
+                  tables: TriangleTables | None = None) -> np.ndarray:
     """Records of one frame of the capture (structured array). `counts`, when given, receives
     "clipped": the frame's clipped pixels inside its mask (the whole frame without one), dropped from
     the records when options.drop_clipped."""
@@ -49,43 +59,126 @@ def frame_records(capture: Capture, caster: EmbreeCaster, index: int, options: C
         mask = ~clipped if mask is None else mask & ~clipped
     return build_frame_records(
         caster, capture.mesh, f.camera, f.light_position, index, image=image, mask=mask,
-        attenuation=load_attenuation(f) if use_attenuation else None, options=options)
+        attenuation=load_attenuation(f) if use_attenuation else None, options=options, tables=tables)
+
+
+# --- frames cast in worker processes (frames are independent; the record building is single-threaded numpy)
+MIN_FRAMES_PER_WORKER = 4  # fewer frames to cast than this per worker: in this process (a worker starts in ~2 s)
+_worker: dict = {}
+
+
+def cast_workers() -> int:
+    """The worker processes `build_capture_records` uses by default: the CPUs this process may run on
+    (at most 16); 1 casts in this process."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(n, 16))
+
+
+def _worker_context():
+    """`forkserver` processes: forked from a clean server (none of this process's threads, whose torch,
+    Embree and numba pools make a plain fork unsafe), with nothing preloaded — a preload would make the
+    server run the caller's main script, as `spawn` does for every worker, and a script without a
+    `__main__` guard would start over. Each worker imports what it unpickles (~1-2 s, in parallel). None
+    where the platform has no forkserver (Windows): the frames are cast in this process."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return None
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload([])
+    return ctx
+
+
+def _init_worker(capture: Capture, options: CastOptions, use_attenuation: bool) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop, and stops its workers
+    _worker.update(capture=capture, options=options, atten=use_attenuation,
+                   caster=EmbreeCaster(capture.mesh.positions, capture.mesh.faces, threads=1),
+                   tables=TriangleTables.from_mesh(capture.mesh))
+
+
+def _cast_in_worker(index: int) -> tuple[int, np.ndarray, dict]:
+    w, counts = _worker, {}
+    rec = frame_records(w["capture"], w["caster"], index, w["options"], w["atten"], counts, w["tables"])
+    return index, rec, counts
+
+
+def _cached(cf: Path) -> tuple[np.ndarray | None, dict]:
+    """A frame's cached records and counts, or (None, {}) where there are none or they are damaged."""
+    if not cf.exists():
+        return None, {}
+    try:  # never pickle; a damaged or foreign cache file is cast again
+        rec = np.load(cf, allow_pickle=False)
+        rec = rec if rec.dtype == RECORD_DTYPE and rec.ndim == 1 else None
+        counts = json.loads(cf.with_suffix(".json").read_text())
+        rec = rec if isinstance(counts, dict) and isinstance(counts.get("clipped"), int) else None
+    except (OSError, ValueError, EOFError):
+        return None, {}
+    return (rec, counts) if rec is not None else (None, {})
+
+
+def _store(cf: Path, rec: np.ndarray, counts: dict) -> None:
+    tmp = cf.with_suffix(".tmp.npy")
+    np.save(tmp, rec)
+    cf.with_suffix(".json.tmp").write_text(json.dumps(counts))
+    cf.with_suffix(".json.tmp").replace(cf.with_suffix(".json"))
+    tmp.replace(cf)
 
 
 def build_capture_records(capture: Capture, frame_ids: list[int], options: CastOptions = CastOptions(), *,
                        use_attenuation: bool = True, cache_dir: Path | None = None, progress: bool = True,
-                       caster: EmbreeCaster | None = None, clipped: dict[int, int] | None = None) -> Records:
-    """Records of the given frames, concatenated. With `cache_dir`, each frame's records are kept as
-    `<cache_dir>/<frame>-<key>.npy` (and its counts as `.json` beside it) and reused when nothing that
-    produced them has changed. `clipped`, when given, receives each frame's clipped pixel count
-    (`frame_records`)."""
-    caster = caster or EmbreeCaster(capture.mesh.positions, capture.mesh.faces)
-    parts = []
+                       caster: EmbreeCaster | None = None, clipped: dict[int, int] | None = None,
+                       workers: int = 1) -> Records:
+    """Records of the given frames, concatenated in the order given. With `cache_dir`, each frame's
+    records are kept as `<cache_dir>/<frame>-<key>.npy` (and its counts as `.json` beside it) and
+    reused when nothing that produced them has changed. `clipped`, when given, receives each frame's
+    clipped pixel count (`frame_records`). `workers` > 1: the frames not in the cache are cast by that
+    many worker processes (each with its own Embree scene, one thread) when there are at least
+    `MIN_FRAMES_PER_WORKER` a worker — the same records, byte for byte (tests/test_records.py)."""
+    keys: dict[int, Path | None] = {}
     if cache_dir is not None:
         cache_dir = Path(cache_dir)
         cache_dir.mkdir(parents=True, exist_ok=True)
-    for i in progress_bar(frame_ids, desc="ray-casting frames", unit="frame", enabled=progress, leave=False):
-        rec, counts = None, {}
-        if cache_dir is not None:
-            cf = cache_dir / f"{i:05d}-{_cache_key(capture, i, options, use_attenuation)}.npy"
-            if cf.exists():
-                try:  # never pickle; a damaged or foreign cache file is cast again
-                    rec = np.load(cf, allow_pickle=False)
-                    rec = rec if rec.dtype == RECORD_DTYPE and rec.ndim == 1 else None
-                    counts = json.loads(cf.with_suffix(".json").read_text())
-                    rec = rec if isinstance(counts, dict) and isinstance(counts.get("clipped"), int) else None
-                except (OSError, ValueError, EOFError):
-                    rec = None
-        if rec is None:
-            counts = {}
-            rec = frame_records(capture, caster, i, options, use_attenuation, counts)
-            if cache_dir is not None:
-                tmp = cf.with_suffix(".tmp.npy")
-                np.save(tmp, rec)
-                cf.with_suffix(".json.tmp").write_text(json.dumps(counts))
-                cf.with_suffix(".json.tmp").replace(cf.with_suffix(".json"))
-                tmp.replace(cf)
-        if clipped is not None:
-            clipped[i] = counts["clipped"]
-        parts.append(rec)
+    found: dict[int, tuple[np.ndarray, dict]] = {}
+    for i in frame_ids:
+        keys[i] = cache_dir / f"{i:05d}-{_cache_key(capture, i, options, use_attenuation)}.npy" if cache_dir else None
+        rec, counts = _cached(keys[i]) if keys[i] is not None else (None, {})
+        if rec is not None:
+            found[i] = (rec, counts)
+    todo = [i for i in dict.fromkeys(frame_ids) if i not in found]
+    ctx = _worker_context()
+    n_workers = min(workers, len(todo) // MIN_FRAMES_PER_WORKER) if ctx is not None else 1
+    bar = progress_bar(total=len(frame_ids), desc="ray-casting frames", unit="frame", enabled=progress, leave=False)
+    bar.update(len(frame_ids) - len(todo))
+
+    def done(i: int, rec: np.ndarray, counts: dict) -> None:
+        if keys[i] is not None:
+            _store(keys[i], rec, counts)
+        found[i] = (rec, counts)
+        bar.update(1)
+
+    if n_workers > 1:
+        pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker,
+                                   initargs=(capture, options, use_attenuation))
+        try:
+            for i, rec, counts in pool.map(_cast_in_worker, todo):
+                done(i, rec, counts)
+        except (BrokenProcessPool, BrokenPipeError, EOFError) as e:  # a worker that could not start or died
+            log.warning("ray casting in %d worker processes failed (%s: %s); casting the remaining frames here "
+                        "(a script that starts polarface with workers needs `if __name__ == \"__main__\":`)",
+                        n_workers, type(e).__name__, e)
+        finally:  # an error or a stop here: no frame more is started, the running ones end with their workers
+            pool.shutdown(wait=True, cancel_futures=True)
+    todo = [i for i in todo if i not in found]
+    if todo:
+        caster = caster or EmbreeCaster(capture.mesh.positions, capture.mesh.faces)
+        tables = TriangleTables.from_mesh(capture.mesh)
+        for i in todo:
+            counts: dict = {}
+            done(i, frame_records(capture, caster, i, options, use_attenuation, counts, tables), counts)
+    bar.close()
+    if clipped is not None:
+        for i in frame_ids:
+            clipped[i] = found[i][1]["clipped"]
+    parts = [found[i][0] for i in frame_ids]
     return Records.from_numpy(np.concatenate(parts) if parts else np.zeros(0, RECORD_DTYPE))

@@ -138,13 +138,14 @@ def build_frame_records(
     attenuation: np.ndarray | None = None,
     options: CastOptions = CastOptions(),
     hits: FrameHits | None = None,
+    tables: TriangleTables | None = None,
 ) -> np.ndarray:
     """Ray-cast one frame (pixel centres, distortion applied) into a structured array of records.
 
     image: (H,W,3) linear target or None; mask: (H,W) bool, True = usable; attenuation: (H,W) M(p).
     Pixels are dropped when they miss the mesh, lie within `silhouette_band` pixels of its outline,
     are masked out, see the surface from behind or at n.omega <= min_cos, or (light away from the
-    camera) are in shadow.
+    camera) are in shadow. `tables`: the mesh's `TriangleTables`, when the caller keeps them for many frames.
     """
     if not 0 <= frame_id <= 0xFFFF:
         raise ValueError(f"frame id {frame_id} does not fit a record (at most 65536 frames)")
@@ -161,7 +162,7 @@ def build_frame_records(
     light_position = np.asarray(light_position, dtype=np.float64)
     centre = camera.centre
     colocated = is_colocated(light_position, centre)
-    tables = TriangleTables.from_mesh(mesh)
+    tables = tables if tables is not None else TriangleTables.from_mesh(mesh)
     py_all, px_all = np.nonzero(usable)
     chunks = []
     step = 1 << 20

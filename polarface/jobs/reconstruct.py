@@ -108,13 +108,16 @@ def check_run_dir(out: Path, cfg: FitConfig | None, resume: bool, load: bool = T
 
 def reconstruct(capture_path, out, cfg: FitConfig, *, resume: bool = False, progress: bool = True,
                 stop_after_iterations: int | None = None, plan_text: str | None = None,
-                allow_outside_paths: bool = False, report: bool = True, on_stage=None) -> RunMetrics:
+                allow_outside_paths: bool = False, report: bool = True, on_stage=None,
+                cast_workers: int = 1) -> RunMetrics:
     """Fit textures to a capture (a path, or a loaded Capture); writes the run directory and returns its
     metrics (`polarface.io.run_metrics.RunMetrics`, as written to RUN_DIR/metrics.json). `plan_text` (the
     CLI's plan) is written at the top of reconstruct.log; `report`: also
     RUN_DIR/report.html (`polarface.report`). `on_stage(text)`, if given, is called as the run enters a
     stage: "ray casting (<step>)", "level K of N (<step> <res>px)" (K counts the levels of both steps;
-    `polarface batch` shows it).
+    `polarface batch` shows it). `cast_workers` > 1: the frames are ray-cast by that many worker processes
+    (`geometry.capture_records.build_capture_records`; a script that calls this with it needs the usual
+    `if __name__ == "__main__":` guard of multiprocessing).
 
     The run directory is claimed for this process (`polarface.io.run_lock`); a checkpoint is written
     before ray casting starts, so a run stopped at any moment can be continued with `resume=True`.
@@ -135,7 +138,7 @@ def reconstruct(capture_path, out, cfg: FitConfig, *, resume: bool = False, prog
                 log.info("%s", plan_text, extra={"plan": True})
             try:
                 metrics = _reconstruct(capture, out, cfg, state, progress, stop_after_iterations, stopper,
-                                       on_stage or (lambda _text: None))
+                                       on_stage or (lambda _text: None), cast_workers)
                 if report:
                     from polarface.report.page import write_report
 
@@ -157,7 +160,7 @@ def reconstruct(capture_path, out, cfg: FitConfig, *, resume: bool = False, prog
 
 
 def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None, progress: bool,
-                 stop_after: int | None, stopper: Stopper, on_stage) -> RunMetrics:
+                 stop_after: int | None, stopper: Stopper, on_stage, cast_workers: int = 1) -> RunMetrics:
     t_start = time.perf_counter()
     device = torch.device(cfg.device)
     torch.manual_seed(cfg.seed)
@@ -226,7 +229,7 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
         records = build_capture_records(capture, ids, CastOptions(silhouette_band=cfg.silhouette_band,
                                                                   drop_clipped=cfg.drop_clipped),
                                      use_attenuation=cfg.use_attenuation, cache_dir=out / "cache" / "records",
-                                     progress=progress, caster=caster, clipped=clipped)
+                                     progress=progress, caster=caster, clipped=clipped, workers=cast_workers)
         if cfg.records_on == "device":  # else they stay on the host; each batch's are copied over (level_data)
             records = records.to(device)
         if sum(clipped.values()):

@@ -80,6 +80,10 @@ class LevelData:
         return decode(self.records.slice(start, stop).to(mesh.positions.device, non_blocking=True), mesh, frames)
 
 
+LEVEL_CHUNK_RECORDS = 1 << 19  # level_data decodes this many records at a time: its transient memory
+# (the G-buffer and the decoding's intermediates, ~0.5 kB a record) is a level's setup peak
+
+
 def texel_tile_key(records: Records, mesh: MeshTensors, resolution: int, tile: int = 16) -> torch.Tensor:
     """(N,) int64: the texel a record's uv falls in at `resolution`, numbered tile by tile (tile x tile
     texels, tiles row-major). Sorting a frame's records by it makes consecutive records read and write
@@ -87,8 +91,8 @@ def texel_tile_key(records: Records, mesh: MeshTensors, resolution: int, tile: i
     rounding."""
     r = resolution
     keys = []
-    for s in range(0, len(records), 1 << 21):
-        part = records.slice(s, min(len(records), s + (1 << 21))).to(mesh.uvs.device)
+    for s in range(0, len(records), LEVEL_CHUNK_RECORDS):
+        part = records.slice(s, min(len(records), s + LEVEL_CHUNK_RECORDS)).to(mesh.uvs.device)
         b1, b2 = part.barycentrics(mesh.uvs.dtype)
         f = mesh.faces[part.tri.long()]
         uv = mesh.uvs[f[:, 0]] * (1.0 - b1 - b2)[:, None] + mesh.uvs[f[:, 1]] * b1[:, None] + mesh.uvs[f[:, 2]] * b2[:, None]
@@ -118,25 +122,27 @@ def level_data(records: Records, resolution: int, mip_selection: bool, mesh: Mes
     ids, counts = torch.unique_consecutive(frame[order], return_counts=True)
     starts = torch.cumsum(counts, 0) - counts
     evidence = torch.zeros(resolution, resolution, dtype=torch.float32, device=dev)
-    views = torch.zeros(resolution * resolution, dtype=torch.int32, device=dev) if count_views else None
+    pairs_seen = []  # count_views: each chunk's distinct (frame, nearest texel) pairs
     keep_decoded = len(rec) * GBUFFER_BYTES_PER_RECORD <= cache_mb * 2**20
     parts = []
-    chunk = 1 << 21
+    chunk = LEVEL_CHUNK_RECORDS
     for s in range(0, len(rec), chunk):
         part = rec.slice(s, min(len(rec), s + chunk)).to(dev, non_blocking=True)
         gb = decode(part, mesh, frames)
         w = observation_weight(gb.normal, gb.w_o, gb.log2_footprint, resolution, mip_selection)
         evidence += texel_weights(gb.uv, w, resolution)
-        # views: distinct (frame, nearest texel) pairs of this chunk. Records are sorted by frame and,
-        # within it, by texel tile, so a frame split over two chunks is counted twice only on the
-        # texels both halves reach (a tile border): an upper bound, exact for frames within a chunk
         if count_views:
             tex = nearest_texel(gb.uv, resolution)[w.reshape(-1) > 0]
             fr = part.frame_ids()[w.reshape(-1) > 0]
-            pairs = torch.unique(fr * (resolution * resolution) + tex)
-            views.index_add_(0, pairs % (resolution * resolution), torch.ones_like(pairs, dtype=torch.int32))
+            pairs_seen.append(torch.unique(fr * (resolution * resolution) + tex))
         if keep_decoded:
             parts.append(gb)
+    views = None
+    if count_views:  # views: the distinct (frame, texel) pairs of the whole level, so a texel counts a frame once
+        views = torch.zeros(resolution * resolution, dtype=torch.int32, device=dev)
+        if pairs_seen:
+            pairs = torch.unique(torch.cat(pairs_seen))
+            views.index_add_(0, pairs % (resolution * resolution), torch.ones_like(pairs, dtype=torch.int32))
     cached = (GBuffer.cat(parts) if len(parts) > 1 else parts[0]) if keep_decoded and parts else None
     return LevelData(rec, ids, starts, counts, evidence,
                      views.view(resolution, resolution) if count_views else None, cached)
