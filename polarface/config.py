@@ -65,6 +65,10 @@ class FitConfig:
     # (flat at the first level): with one co-located flash, one or two views cannot tell a tilt from
     # albedo (issue 10, finding 3). 0: every seen texel's normal trains (as before)
     normal_min_views: int = 0
+    # Weight of the penalty ½·mean over covered texels of |B * n_xy|², B a Gaussian blur of σ = 1/64 of the
+    # UV square (polarface.optim.lowpass; issue 10: the mesh carries the low frequencies, the normal map the
+    # detail); 0: off (as before)
+    normal_lowpass: float = 0.0
     # textures/uncertainty.exr (polarface.optim.uncertainty): one Gauss-Newton pass a step at its last
     # level. "auto": where the final resolution is at most 2048 (the pass holds R² × (P(P+1)/2 + P + PG)
     # floats × 4/3 for the pyramid: ~1.2 GB at 2048², ~5 GB at 4096²); "on"; "off"

@@ -46,6 +46,13 @@ OPTIONS = {"fit_exposure_wb": {"fit_exposure": "gain_wb"}, "calibrated_attenuati
            "falloff": {"fit_diffuse_falloff": True}, "gn_falloff": {"solver": "gn", "fit_diffuse_falloff": True},
            "views": {"normal_min_views": 3}, "gn_views": {"solver": "gn", "normal_min_views": 3},
            "gn_falloff_views": {"solver": "gn", "fit_diffuse_falloff": True, "normal_min_views": 3}}
+# --normal-lowpass W (issue 10: the mesh carries the low frequencies) beside its baseline, both on the fast
+# backend (the same sums as the reference, a few times faster)
+LOWPASS_WEIGHTS = (3, 30, 300)
+OPTIONS |= {"gn_views_fast": {**OPTIONS["gn_views"], "backend": "fast"},
+            "gn_falloff_views_fast": {**OPTIONS["gn_falloff_views"], "backend": "fast"}}
+OPTIONS |= {f"{m}_lp{w}": {**OPTIONS[f"{m}_fast"], "normal_lowpass": float(w)}
+            for m in ("gn_views", "gn_falloff_views") for w in LOWPASS_WEIGHTS}
 OPTION_DESCRIPTIONS = {"fit_exposure_wb": "reconstruct --fit-exposure gain_wb (per-frame exposure and white balance)",
                        "calibrated_attenuation": "the full method with M recovered by `calibrate flash` from "
                                                  "synthetic flat-target photos instead of the true M",
@@ -59,6 +66,11 @@ OPTION_DESCRIPTIONS = {"fit_exposure_wb": "reconstruct --fit-exposure gain_wb (p
                                "its level's starting normal (flat at the first level)",
                       "gn_views": "reconstruct --solver gn --normal-min-views 3",
                       "gn_falloff_views": "reconstruct --solver gn --fit-diffuse-falloff --normal-min-views 3"}
+OPTION_DESCRIPTIONS |= {f"{m}_fast": OPTION_DESCRIPTIONS[m] + " --backend fast" for m in ("gn_views", "gn_falloff_views")}
+OPTION_DESCRIPTIONS |= {f"{m}_lp{w}": OPTION_DESCRIPTIONS[m] + f" --backend fast --normal-lowpass {w}"
+                        for m in ("gn_views", "gn_falloff_views") for w in LOWPASS_WEIGHTS}
+LOWPASS_METHODS = {m: tuple(f"{m}{s}" for s in ("_fast",) + tuple(f"_lp{w}" for w in LOWPASS_WEIGHTS))
+                   for m in ("gn_views", "gn_falloff_views")}
 VARIANTS = tuple(ABLATIONS) + tuple(DERIVED) + tuple(OPTIONS)  # full, no_attenuation, ..., joint_parallel_only, ...
 SUITES = {
     "quick": Suite("quick", ("synthetic-clean",),
@@ -88,7 +100,8 @@ SUITES = {
                          only={"gn_no_prior": ("synthetic-clean",)}),
     "mismatch": Suite("mismatch", ("lee-perry-smith-lambert", "lee-perry-smith-skin", "lee-perry-smith-skin-bounce",
                                    "lee-perry-smith-short"),
-                      ("full", "gn", "falloff", "gn_falloff", "gn_falloff_views", "views", "gn_views") + BASELINES,
+                      ("full", "gn", "falloff", "gn_falloff", "gn_falloff_views", "views", "gn_views")
+                      + LOWPASS_METHODS["gn_views"] + LOWPASS_METHODS["gn_falloff_views"] + BASELINES,
                       "tiny", "small",
                       "issue 10's findings 2 and 3: the head scan with few frames rendered by worlds that are not "
                       "the paper's model (benchmarks/world.py: Lambertian or Fresnel-transmission diffuse, GGX "
@@ -103,7 +116,9 @@ SUITES = {
                                            "lee-perry-smith-skin-bounce"),
                             "gn_falloff_views": ("lee-perry-smith-lambert", "lee-perry-smith-skin",
                                                  "lee-perry-smith-skin-bounce"),
-                            "views": ("lee-perry-smith-short",), "gn_views": ("lee-perry-smith-short",)}),
+                            "views": ("lee-perry-smith-short",), "gn_views": ("lee-perry-smith-short",),
+                            **{m: ("lee-perry-smith-short",) for m in LOWPASS_METHODS["gn_views"]},
+                            **{m: ("lee-perry-smith-lambert",) for m in LOWPASS_METHODS["gn_falloff_views"]}}),
     "calibration": Suite("calibration", ("synthetic-clean", "synthetic-jitter"),
                          ("full", "no_attenuation", "calibrated_attenuation", "fit_exposure_wb"), "tiny", "small",
                          "tiny synthetic capture (quick-suite schedule): M recovered by `calibrate flash` vs the true "

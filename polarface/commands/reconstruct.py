@@ -51,6 +51,8 @@ def run(a) -> None:
         overrides["fit_diffuse_falloff"] = True
     if a.normal_min_views is not None:
         overrides["normal_min_views"] = a.normal_min_views
+    if a.normal_lowpass is not None:
+        overrides["normal_lowpass"] = a.normal_lowpass
     if a.uncertainty is not None:
         overrides["uncertainty"] = a.uncertainty
     if a.solver == "gn" and a.fit_exposure != "off":
@@ -171,6 +173,10 @@ def add_parser(subparsers) -> None:
                    help="a texel that fewer than N of a step's frames see keeps the normal its level started from "
                         "(flat at the first level): one or two views under a co-located flash cannot tell a tilt "
                         "from albedo; 0 trains every seen texel's normal (default: 0)")
+    s.add_argument("--normal-lowpass", type=nonnegative_float, default=None, metavar="W",
+                   help="weight of a penalty on the normal map's x, y blurred by a Gaussian of 1/64 of the UV square "
+                        "(mean over covered texels, beside the mean data term): tilts broader than that are left to "
+                        "the mesh (docs/reconstruction.md, \"The normal map's low-pass\"); 0 = off (default: 0)")
     s.add_argument("--uncertainty", choices=("auto", "on", "off"), default=None,
                    help="write textures/uncertainty.exr, how sure each texel's albedo, normal and gain are (one "
                         "Gauss-Newton pass a step; docs/reconstruction.md); auto: where the texture resolution is "

@@ -21,6 +21,7 @@ from polarface.geometry.gbuffer import (
 from polarface.geometry.records import Records
 from polarface.optim.batch_loss import batch_loss, resolve_backend
 from polarface.optim.losses import l1_toward_zero, total_variation
+from polarface.optim.lowpass import penalty as normal_lowpass
 from polarface.optim.params import FitVariables
 from polarface.optim.phases import Phase
 from polarface.optim.weights import observation_weight, usable_at_level
@@ -206,6 +207,8 @@ def fit_level(variables: FitVariables, phase: Phase, data: LevelData, mesh: Mesh
         if "ambient" in phase.trainable:
             ka = variables.tensors["ambient"]
             loss = loss + cfg.ambient_tv_weight * total_variation(ka) + cfg.ambient_l1_weight * l1_toward_zero(ka)
+        if cfg.normal_lowpass > 0 and "normal" in phase.trainable:
+            loss = loss + normal_lowpass(variables.tensors["normal"], cover, cfg.normal_lowpass)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         with torch.no_grad():

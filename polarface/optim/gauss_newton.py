@@ -38,6 +38,7 @@ from polarface.config import FitConfig
 from polarface.geometry.gbuffer import FrameTable, GBuffer, MeshTensors
 from polarface.optim.fit import FitInterrupted, LevelData, LevelResult, LevelState
 from polarface.optim.losses import l1_toward_zero, total_variation
+from polarface.optim.lowpass import NormalLowpass
 from polarface.optim.params import FitVariables
 from polarface.optim.phases import Phase
 from polarface.optim.weights import observation_weight
@@ -549,6 +550,7 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
     cover = data.touched
     free = data.normal_free(cfg.normal_min_views) if "normal" in phase.trainable else None
     fused = uses_fused(cfg, cover.device)
+    lowpass = NormalLowpass(cfg.normal_lowpass, cover) if cfg.normal_lowpass > 0 and "normal" in layout.maps else None
     sched = cfg.schedule
     t0 = time.perf_counter()
     last_ckpt = time.monotonic()
@@ -567,6 +569,8 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
     done = converged_gn(state.history, cfg) or len(data.records) == 0
     if best is not None and not done:
         eq = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
+        if lowpass is not None:
+            eq.loss += lowpass.add(eq.tex, layout, variables)
         _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost, free, fused))
         floor = IRLS_FLOOR * eq.mean_abs
     while not done and state.iteration < sched.gn_iterations:
@@ -574,6 +578,8 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
         if eq is None and prior is None and cfg.evidence_prior > 0:  # the level's first pass: θ = c, value 0
             prior = Prior.at_start(trial, layout, variables, cfg.evidence_prior, cover)
             prior.add(trial.tex, layout, variables)
+        if lowpass is not None:  # after the prior's τ, which is the data's curvature alone
+            trial.loss += lowpass.add(trial.tex, layout, variables)
         if not math.isfinite(trial.loss):
             raise FloatingPointError(f"loss became {trial.loss} at iteration {state.iteration} of level {resolution}")
         if eq is None or trial.loss < eq.loss:  # accept: the point and its sums
