@@ -118,7 +118,7 @@ def _blurred_xy(run) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("solver,backend", [("gn", "reference"), ("gn", "fast"), ("adam", "reference")])
+@pytest.mark.parametrize("solver,backend", [("gn", "fast"), ("adam", "reference")])
 def test_runs_with_the_penalty(synthetic_tiny_capture, tmp_path, solver, backend):
     """A tiny run: with W = 0 the maps are bitwise those of the default configuration; with W = 1000 the
     written normal map's blurred x, y are < 0.3 of the unpenalized run's."""

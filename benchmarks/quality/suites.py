@@ -48,7 +48,7 @@ OPTIONS = {"fit_exposure_wb": {"fit_exposure": "gain_wb"}, "calibrated_attenuati
            "gn_falloff_views": {"solver": "gn", "fit_diffuse_falloff": True, "normal_min_views": 3}}
 # --normal-lowpass W (issue 10: the mesh carries the low frequencies) beside its baseline, both on the fast
 # backend (the same sums as the reference, a few times faster)
-LOWPASS_WEIGHTS = (3, 30, 300)
+LOWPASS_WEIGHTS = (3, 10, 30, 300)
 OPTIONS |= {"gn_views_fast": {**OPTIONS["gn_views"], "backend": "fast"},
             "gn_falloff_views_fast": {**OPTIONS["gn_falloff_views"], "backend": "fast"}}
 OPTIONS |= {f"{m}_lp{w}": {**OPTIONS[f"{m}_fast"], "normal_lowpass": float(w)}
