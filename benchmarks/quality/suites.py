@@ -47,7 +47,8 @@ OPTIONS = {"fit_exposure_wb": {"fit_exposure": "gain_wb"}, "calibrated_attenuati
            "views": {"normal_min_views": 3}, "gn_views": {"solver": "gn", "normal_min_views": 3},
            "gn_falloff_views": {"solver": "gn", "fit_diffuse_falloff": True, "normal_min_views": 3}}
 # --normal-lowpass W (issue 10: the mesh carries the low frequencies) beside its baseline, both on the fast
-# backend (the same sums as the reference, a few times faster)
+# backend (the same sums as the reference, a few times faster). Measured not to help (docs/benchmarks.md),
+# so not among the suite's default methods: they run when named (--methods), on the scenes `only` gives
 LOWPASS_WEIGHTS = (3, 10, 30, 300)
 OPTIONS |= {"gn_views_fast": {**OPTIONS["gn_views"], "backend": "fast"},
             "gn_falloff_views_fast": {**OPTIONS["gn_falloff_views"], "backend": "fast"}}
@@ -100,8 +101,7 @@ SUITES = {
                          only={"gn_no_prior": ("synthetic-clean",)}),
     "mismatch": Suite("mismatch", ("lee-perry-smith-lambert", "lee-perry-smith-skin", "lee-perry-smith-skin-bounce",
                                    "lee-perry-smith-short"),
-                      ("full", "gn", "falloff", "gn_falloff", "gn_falloff_views", "views", "gn_views")
-                      + LOWPASS_METHODS["gn_views"] + LOWPASS_METHODS["gn_falloff_views"] + BASELINES,
+                      ("full", "gn", "falloff", "gn_falloff", "gn_falloff_views", "views", "gn_views") + BASELINES,
                       "tiny", "small",
                       "issue 10's findings 2 and 3: the head scan with few frames rendered by worlds that are not "
                       "the paper's model (benchmarks/world.py: Lambertian or Fresnel-transmission diffuse, GGX "

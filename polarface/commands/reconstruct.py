@@ -176,7 +176,8 @@ def add_parser(subparsers) -> None:
     s.add_argument("--normal-lowpass", type=nonnegative_float, default=None, metavar="W",
                    help="weight of a penalty on the normal map's x, y blurred by a Gaussian of 1/64 of the UV square "
                         "(mean over covered texels, beside the mean data term): tilts broader than that are left to "
-                        "the mesh (docs/reconstruction.md, \"The normal map's low-pass\"); 0 = off (default: 0)")
+                        "the mesh (docs/reconstruction.md, \"The normal map's low-pass\"; measured not to help on the "
+                        "benchmark heads); 0 = off (default: 0)")
     s.add_argument("--uncertainty", choices=("auto", "on", "off"), default=None,
                    help="write textures/uncertainty.exr, how sure each texel's albedo, normal and gain are (one "
                         "Gauss-Newton pass a step; docs/reconstruction.md); auto: where the texture resolution is "
