@@ -21,6 +21,7 @@ from polarface.geometry.gbuffer import (
 from polarface.geometry.records import Records
 from polarface.optim.batch_loss import batch_loss, resolve_backend
 from polarface.optim.losses import l1_toward_zero, total_variation
+from polarface.optim.lowpass import penalty as normal_lowpass
 from polarface.optim.params import FitVariables
 from polarface.optim.phases import Phase
 from polarface.optim.weights import observation_weight, usable_at_level
@@ -243,6 +244,10 @@ def fit_level(variables: FitVariables, phase: Phase, data: LevelData, mesh: Mesh
         gb = data.batch(which.to(data.starts.device), mesh, frames)
         opt.zero_grad(set_to_none=True)
         loss = batch_backward(variables, gb, light_rgb, cfg, resolution, backend, "ambient" in phase.trainable)
+        if cfg.normal_lowpass > 0 and "normal" in phase.trainable:  # the normal map's low-pass penalty (lowpass.py)
+            penalty = normal_lowpass(variables.tensors["normal"], cover, cfg.normal_lowpass)
+            penalty.backward()
+            loss = loss + penalty.detach()
         with torch.no_grad():
             for k in phase.trainable:  # texels no record touches keep their value (normals: too few views)
                 if k in TEXTURE_NAMES and variables.tensors[k].grad is not None:
