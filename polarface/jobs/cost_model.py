@@ -74,7 +74,14 @@ GN_RSS_CHUNK_MB = 400.0  # one chunk of 131,072 records: G-buffer, Jacobians, th
 GBUFFER_B_PER_RECORD = 113  # a decoded record (geometry.gbuffer.GBUFFER_BYTES_PER_RECORD), the level's cache
 DEFAULT_CACHE_MB = 2048.0  # FitConfig.gbuffer_cache_mb's default, with which the RSS constants were fitted
 RECORD_B = 24  # a compact record (geometry.records.RECORD_DTYPE)
-DECODE_CHUNK_RECORDS = 2**21  # records kept on the host: level_data copies and decodes this many at a time
+DECODE_CHUNK_RECORDS = 2**19  # records kept on the host: level_data copies and decodes this many at a time ...
+DECODE_CHUNK_B_PER_RECORD = 600  # ... each with its G-buffer and the decoding's intermediates (about; not measured
+# on a GPU)
+# measured 2026-12-18 on cpu-2c (docs/benchmarks.md, "Memory budget"): chunks of 229,376 records instead of
+# 802,816 of the 24-frame 1024² capture's ~0.94 M-record batches lowered the peak by 139 MB, 254 B a record
+# chunked away — far less than RSS_B_PER_BATCH_RECORD, a fit over points where batch and step records grow
+# together, so most of it is not one batch's autograd graph
+CHUNK_SAVED_B_PER_RECORD = 254
 # measured 2026-12-18 on cpu-2c, one thread (the 24-frame 1024² point): decoding 1 M records 0.40 CPU-s;
 # a batch of 62,864 records in 4 chunks against 1: +0.27 CPU-s at 1024² (the maps and their pyramids again
 # for each further chunk, with their backward)
@@ -170,8 +177,9 @@ def estimate(steps: list[StepWork] | tuple[StepWork, ...], final_resolution: int
     iteration; its memory (a record chunk's Jacobians, the per-texel sums) comes after the step's Adam
     batches are freed, so the peak is the larger of the two. `levers`: the memory settings — the G-buffer
     cache off saves its 113 B a record of the largest level where the default cache would have kept it
-    (and costs decoding each batch); batches in chunks hold one chunk's autograd graph (and cost the maps'
-    pyramids again per chunk); records on the host (GPU) leave the device the cache and one decoding chunk."""
+    (and costs decoding each batch); batches in chunks save CHUNK_SAVED_B_PER_RECORD a record chunked away
+    (and cost the maps' pyramids again per chunk); records on the host (GPU) leave the device the cache and
+    one decoding chunk."""
     gpu = device == "cuda"
     ray = sum(RAY_S_PER_FRAME * s.frames + RAY_S_PER_RECORD * s.records for s in steps)
     setup = sum(SETUP_S_PER_RECORD * s.records * len(s.levels) for s in steps)
@@ -190,20 +198,20 @@ def estimate(steps: list[StepWork] | tuple[StepWork, ...], final_resolution: int
             fit_max += c.seconds_max
     step_records = max((s.records for s in steps), default=0.0)
     batch = max((lv.batch_records for s in steps for lv in s.levels if lv.solver != "gn"), default=0.0)
-    if levers.batch_chunk_records > 0:
-        batch = min(batch, levers.batch_chunk_records)
+    chunked_away = max(0.0, batch - levers.batch_chunk_records) if levers.batch_chunk_records > 0 else 0.0
     level_records = max((lv.records for s in steps for lv in s.levels), default=0.0)
     cache_b = GBUFFER_B_PER_RECORD * level_records if cached(level_records, levers.gbuffer_cache_mb) else 0.0
     default_cache_b = GBUFFER_B_PER_RECORD * level_records if cached(level_records, DEFAULT_CACHE_MB) else 0.0
     records_b = RSS_B_PER_RECORD * step_records - default_cache_b + cache_b
     if gpu and levers.records_on == "host":  # the device keeps the cache and one decoding chunk at a time
-        records_b = min(records_b, cache_b + min(level_records, DECODE_CHUNK_RECORDS) * (RECORD_B + GBUFFER_B_PER_RECORD))
-    peak = (records_b + RSS_B_PER_BATCH_RECORD * batch + RSS_B_PER_TEXEL * final_resolution ** 2) / 2**20
+        records_b = min(records_b, cache_b + min(level_records, DECODE_CHUNK_RECORDS) * DECODE_CHUNK_B_PER_RECORD)
+    batch_b = RSS_B_PER_BATCH_RECORD * batch - CHUNK_SAVED_B_PER_RECORD * chunked_away
+    peak = (records_b + batch_b + RSS_B_PER_TEXEL * final_resolution ** 2) / 2**20
     gn_extra = GN_RSS_CHUNK_MB + GN_RSS_B_PER_TEXEL * final_resolution ** 2 / 2**20
     if any(lv.solver == "gn" for s in steps for lv in s.levels):
         peak += gn_extra
     elif uncertainty:
-        peak = max(peak, peak - RSS_B_PER_BATCH_RECORD * batch / 2**20 + gn_extra)
+        peak = max(peak, peak - batch_b / 2**20 + gn_extra)
     if uncertainty:
         for s in steps:
             top = s.levels[-1] if s.levels else None

@@ -98,7 +98,7 @@ def fit_memory(cfg: FitConfig, steps, device: str, limit_mb: float | None
         for what, change in list(trials):
             if what == "chunk":
                 batch = max((lv.batch_records for s in steps for lv in s.levels), default=0.0)
-                per = cost_model.RSS_B_PER_BATCH_RECORD / 2**20
+                per = cost_model.CHUNK_SAVED_B_PER_RECORD / 2**20
                 chunk = max(int((batch * per - (est.peak_mb - limit_mb)) / per) // CHUNK_STEP * CHUNK_STEP, CHUNK_STEP)
                 if chunk >= batch:
                     continue
