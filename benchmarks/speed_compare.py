@@ -37,7 +37,9 @@ from polarface.shading.light import light_rgb
 REPO = Path(__file__).resolve().parents[1]
 BACKENDS = ("reference", "fast")
 RUN_VARIANTS = {"reference": {}, "fast": {"backend": "fast"}, "gn": {"solver": "gn"},
-                "gn_fast": {"solver": "gn", "backend": "fast"}}  # whole runs
+                "gn_fast": {"solver": "gn", "backend": "fast"},
+                # the coarse levels stopped at a 10x looser tolerance (ScheduleConfig.gn_coarse_rel_tol)
+                "gn_fast_coarse": {"solver": "gn", "backend": "fast", "gn_coarse_rel_tol": 1e-2}}  # whole runs
 
 
 def _cpu_seconds() -> float:

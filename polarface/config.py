@@ -23,6 +23,7 @@ class ScheduleConfig:
     # loss fell by less than gn_rel_tol over the last accepted step, or after gn_iterations
     gn_iterations: int = 40
     gn_rel_tol: float = 1e-3
+    gn_coarse_rel_tol: float = 0.0  # the levels before the last stop at this instead (0: gn_rel_tol)
 
 
 @dataclass(frozen=True)

@@ -231,6 +231,12 @@ def test_convergence_rule():
     stall = [1.0] + [0.5] * (2 * w - 2) + [0.4999]
     assert gn.converged_gn(stall, cfg)
     assert not gn.converged_gn([1.0] + [0.5] * (w - 1) + [0.4999], cfg)  # too early in the level for the stall rule
+    # gn_coarse_rel_tol: the levels before the last stop at it; the last, and a call without a level, at gn_rel_tol
+    coarse = replace(cfg, schedule=replace(cfg.schedule, gn_coarse_rel_tol=1e-2))
+    first, last = coarse.levels()[0], coarse.levels()[-1]
+    gain_5e3 = [1.0, 0.5, 0.4975]
+    assert gn.converged_gn(gain_5e3, coarse, first) and not gn.converged_gn(gain_5e3, coarse, last)
+    assert not gn.converged_gn(gain_5e3, coarse) and not gn.converged_gn(gain_5e3, cfg, first)
 
 
 @pytest.mark.parametrize("bad", ["-0.1", "nan", "inf", "much"])

@@ -523,13 +523,16 @@ def _restore(variables: FitVariables, snap: dict[str, torch.Tensor]) -> None:
 STALL_WINDOW = 4  # ... or the last STALL_WINDOW iterations together gained less than 2 gn_rel_tol
 
 
-def converged_gn(history: list[float], cfg: FitConfig) -> bool:
+def converged_gn(history: list[float], cfg: FitConfig, resolution: int | None = None) -> bool:
     """Either the last two iterations' steps were both accepted (a rejected one repeats the loss before
     it) and the last lowered the level's loss by less than gn_rel_tol — a step not cut back by damping
     found little left to gain — or, from 2 STALL_WINDOW iterations on, the last STALL_WINDOW together
     lowered it by less than 2 gn_rel_tol (damped steps that keep being cut back: the linearization is the
-    limit, not the data)."""
-    tol = cfg.schedule.gn_rel_tol
+    limit, not the data). At a level before the last (`resolution` given and not the final one) the
+    tolerance is `gn_coarse_rel_tol` where that is set: a coarse level only starts the next one."""
+    s = cfg.schedule
+    coarse = resolution is not None and resolution != cfg.levels()[-1] and s.gn_coarse_rel_tol > 0
+    tol = s.gn_coarse_rel_tol if coarse else s.gn_rel_tol
     if len(history) >= 2 * STALL_WINDOW and history[-1 - STALL_WINDOW] - history[-1] < 2 * tol * abs(history[-1 - STALL_WINDOW]):
         return True
     if len(history) < 3 or not history[-3] > history[-2] > history[-1]:
@@ -566,7 +569,7 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
         best = {k: v.to(variables.tensors[k].device) for k, v in state.optimizer["gn_accepted"].items()}
         _restore(variables, best)
     bar = progress_bar(total=sched.gn_iterations, initial=state.iteration, desc=desc, unit="it", enabled=progress)
-    done = converged_gn(state.history, cfg) or len(data.records) == 0
+    done = converged_gn(state.history, cfg, resolution) or len(data.records) == 0
     if best is not None and not done:
         eq = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
         if lowpass is not None:
@@ -600,7 +603,7 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
         state.iteration += 1
         bar.update(1)
         bar.set_postfix(loss=f"{eq.loss:.6f}", lam=f"{lam:.0e}")
-        done = converged_gn(state.history, cfg) or lam >= LAMBDA_MAX
+        done = converged_gn(state.history, cfg, resolution) or lam >= LAMBDA_MAX
         if not done:
             _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost, free, fused))
         if stop_check is not None:
@@ -622,5 +625,5 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
     bar.close()
     hist = state.history
     return LevelResult(resolution, state.iteration, time.perf_counter() - t0, hist[-1] if hist else float("nan"),
-                       hist[0] if hist else float("nan"), converged_gn(hist, cfg), len(data.records),
+                       hist[0] if hist else float("nan"), converged_gn(hist, cfg, resolution), len(data.records),
                        len(data.frame_ids), int(data.touched.sum()), [round(v, 7) for v in hist])
