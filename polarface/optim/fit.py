@@ -189,7 +189,8 @@ def batch_backward(variables: FitVariables, gb: GBuffer, light_rgb: torch.Tensor
     variables' `.grad`; returns the loss, detached. With `FitConfig.batch_chunk_records` > 0 the batch goes
     through the loss and backward in chunks of that many records, each chunk's mean weighted by its share
     of the batch's records: the same loss and gradients up to rounding, with one chunk's autograd graph
-    (~1.5 kB a record on the reference backend) alive at a time instead of the whole batch's."""
+    alive at a time instead of the whole batch's (measured on the CPU: ~254 B saved a record chunked away,
+    docs/benchmarks.md "Memory budget")."""
     n = len(gb)
     step = cfg.batch_chunk_records if 0 < cfg.batch_chunk_records < n else max(n, 1)
     total = None
