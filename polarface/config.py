@@ -40,6 +40,9 @@ class FitConfig:
     # solver gn: weight of the evidence prior (polarface.optim.gauss_newton.Prior), relative to the median
     # texel's curvature; 0 fits the paper's loss alone
     evidence_prior: float = 0.01
+    # solver gn: a texel seen by V < this many of a level's frames has its evidence prior × this / max(V, 1)
+    # (polarface.optim.gauss_newton.Prior.views_scale): one or two looks fit those frames' noise. 0: off
+    evidence_prior_views: float = 0.0
     backend: str = "reference"  # batch loss: "reference" (render + autograd) or "fast" (fused numba kernel, CPU)
     gbuffer_cache_mb: float = 2048.0  # keep a level's records decoded (~113 B each) when they fit in this
     # Memory (docs/reconstruction.md, "Memory budget"): the peak the plan must fit in, MB (0: the free

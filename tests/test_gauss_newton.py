@@ -185,11 +185,12 @@ def test_damped_step_lowers_the_loss(step):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("backend", ["reference", "fast"])
-def test_gn_run_resumes_exactly_from_a_mid_level_checkpoint(synthetic_tiny_capture, tmp_path, backend):
-    """--solver gn on the tiny capture, with the autograd sums and with the fused kernels: every level's
-    loss only falls (rejected steps are undone), and a run killed mid-level after a checkpoint resumes to
-    bit-identical maps and α."""
+@pytest.mark.parametrize("backend,prior_views", [("reference", 0.0), ("fast", 0.0), ("fast", 8.0)])
+def test_gn_run_resumes_exactly_from_a_mid_level_checkpoint(synthetic_tiny_capture, tmp_path, backend, prior_views):
+    """--solver gn on the tiny capture, with the autograd sums and with the fused kernels (and with the
+    prior scaled by each texel's views, whose scale is rebuilt on resume): every level's loss only falls
+    (rejected steps are undone), and a run killed mid-level after a checkpoint resumes to bit-identical
+    maps and α."""
     import numpy as np
 
     if backend == "fast":
@@ -200,7 +201,7 @@ def test_gn_run_resumes_exactly_from_a_mid_level_checkpoint(synthetic_tiny_captu
     from polarface.rundir import read_run_dir
 
     cfg = make_config("smoke", resolution=64, levels=(16, 32, 64), solver="gn", gn_iterations=6,
-                      checkpoint_minutes=0.0, backend=backend)
+                      checkpoint_minutes=0.0, backend=backend, evidence_prior_views=prior_views)
     full = tmp_path / "full"
     m = reconstruct(synthetic_tiny_capture, full, cfg, progress=False)
     for step in m.steps:
@@ -246,3 +247,38 @@ def test_evidence_prior_must_be_a_finite_nonnegative_number(bad, capsys):
     with pytest.raises(SystemExit) as e:
         main(["reconstruct", "cap", "--out", "run", "--solver", "gn", "--evidence-prior", bad])
     assert e.value.code == 2 and "--evidence-prior" in capsys.readouterr().err
+
+
+def test_prior_scale_follows_each_texels_views():
+    """`evidence_prior_views` = V0: τ × max(1, V0 / max(V, 1)) per texel (unseen and once-seen texels alike get
+    V0), added to that texel's diagonal and gradient; 0 = no scale (and no views needed)."""
+    cfg = make_config("smoke", solver="gn", evidence_prior_views=4.0)
+    views = torch.tensor([[0, 1, 2], [3, 4, 9]], dtype=torch.int32)
+    scale = gn.Prior.views_scale(cfg, views)
+    torch.testing.assert_close(scale, torch.tensor([[4.0, 4.0, 2.0], [4 / 3, 1.0, 1.0]], dtype=torch.float64))
+    assert gn.Prior.views_scale(replace(cfg, evidence_prior_views=0.0), None) is None
+    with pytest.raises(ValueError, match="views"):
+        gn.Prior.views_scale(cfg, None)
+    # what the scale does to the per-texel sums: τ·s on the diagonal, τ·s·(θ − c) on the gradient
+    layout = gn.Layout(("specular_gain",))
+    r = 2
+    variables = FitVariables.initial(r, albedo=0.5, gain=0.3, roughness_blend=0.5, device="cpu", dtype=torch.float64)
+    c = {"specular_gain": variables.tensors["specular_gain"].detach().clone()}
+    variables.tensors["specular_gain"] = c["specular_gain"] + 0.5
+    s = torch.tensor([1.0, 2.0, 3.0, 4.0], dtype=torch.float64)
+    prior = gn.Prior(torch.full((layout.P,), 0.1, dtype=torch.float64), c, s)
+    acc = torch.zeros(r * r, layout.n_sym + layout.P, dtype=torch.float64)
+    value = prior.add(acc, layout, variables)
+    torch.testing.assert_close(acc[:, layout.diag[0]], 0.1 * s)
+    torch.testing.assert_close(acc[:, layout.n_sym], 0.1 * s * 0.5)
+    assert value == pytest.approx(0.5 * 0.1 * 0.25 * float(s.sum()))
+    assert prior.value(layout, variables) == pytest.approx(value)
+
+
+@pytest.mark.parametrize("bad", ["-1", "nan", "inf"])
+def test_evidence_prior_views_must_be_a_finite_nonnegative_number(bad, capsys):
+    from polarface.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["reconstruct", "cap", "--out", "run", "--solver", "gn", "--evidence-prior-views", bad])
+    assert e.value.code == 2 and "--evidence-prior-views" in capsys.readouterr().err

@@ -72,6 +72,24 @@ OPTION_DESCRIPTIONS |= {f"{m}_lp{w}": OPTION_DESCRIPTIONS[m] + f" --backend fast
                         for m in ("gn_views", "gn_falloff_views") for w in LOWPASS_WEIGHTS}
 LOWPASS_METHODS = {m: tuple(f"{m}{s}" for s in ("_fast",) + tuple(f"_lp{w}" for w in LOWPASS_WEIGHTS))
                    for m in ("gn_views", "gn_falloff_views")}
+# The evidence prior's weight (issue 10, docs/benchmarks.md "The evidence prior's weight"): every `gn` configuration
+# of the mismatch scenes on the fast backend, with the default weight (`_fast`), another (`_epW`: --evidence-prior W),
+# the weight scaled by each texel's views (`_pvV`: --evidence-prior-views V); gn_holdall holds every normal (the mesh's).
+# Run when named (--methods), on the scenes named (--scenes).
+PRIOR_BASES = {"gn": ({"solver": "gn"}, "--solver gn"),
+               "gnv": ({"solver": "gn", "normal_min_views": 3}, "--solver gn --normal-min-views 3"),
+               "gf": ({"solver": "gn", "fit_diffuse_falloff": True}, "--solver gn --fit-diffuse-falloff"),
+               "gfv": ({"solver": "gn", "fit_diffuse_falloff": True, "normal_min_views": 3},
+                       "--solver gn --fit-diffuse-falloff --normal-min-views 3")}
+PRIOR_WEIGHTS = {"_fast": ({}, ""), **{f"_ep{w:g}": ({"evidence_prior": w}, f" --evidence-prior {w:g}") for w in (0.03, 0.1, 0.2, 1.0)},
+                 **{f"_pv{v}": ({"evidence_prior_views": float(v)}, f" --evidence-prior-views {v}") for v in (10, 30)},
+                 "_ep0.1_lp3": ({"evidence_prior": 0.1, "normal_lowpass": 3.0}, " --evidence-prior 0.1 --normal-lowpass 3")}
+PRIOR_METHODS = {f"{b}{w}": ({**bo, **wo, "backend": "fast"}, f"reconstruct {bd}{wd} --backend fast")
+                 for b, (bo, bd) in PRIOR_BASES.items() for w, (wo, wd) in PRIOR_WEIGHTS.items()}
+PRIOR_METHODS["gn_holdall"] = ({"solver": "gn", "normal_min_views": 1000, "backend": "fast"},
+                               "reconstruct --solver gn --normal-min-views 1000 --backend fast (every normal held: the mesh's)")
+OPTIONS |= {m: o for m, (o, _) in PRIOR_METHODS.items()}
+OPTION_DESCRIPTIONS |= {m: d for m, (_, d) in PRIOR_METHODS.items()}
 VARIANTS = tuple(ABLATIONS) + tuple(DERIVED) + tuple(OPTIONS)  # full, no_attenuation, ..., joint_parallel_only, ...
 SUITES = {
     "quick": Suite("quick", ("synthetic-clean",),

@@ -52,6 +52,8 @@ def run(a) -> None:
         overrides["evidence_prior"] = a.evidence_prior
     if a.fit_diffuse_falloff:
         overrides["fit_diffuse_falloff"] = True
+    if a.evidence_prior_views is not None:
+        overrides["evidence_prior_views"] = a.evidence_prior_views
     if a.normal_min_views is not None:
         overrides["normal_min_views"] = a.normal_min_views
     if a.normal_lowpass is not None:
@@ -168,6 +170,10 @@ def add_parser(subparsers) -> None:
     s.add_argument("--evidence-prior", type=nonnegative_float, default=None, metavar="W",
                    help="--solver gn: weight of the prior that holds thinly seen texels near the coarser level's "
                         "value, relative to the median texel's curvature; 0 fits the paper's loss alone (default: 0.01)")
+    s.add_argument("--evidence-prior-views", type=nonnegative_float, default=None, metavar="V",
+                   help="--solver gn: a texel seen by fewer than V of a level's frames has its evidence prior multiplied "
+                        "by V / (its views): one or two looks fit those frames' noise (docs/reconstruction.md, "
+                        "\"Solvers\"); 0 = the same weight for every texel (default: 0)")
     s.add_argument("--fit-exposure", choices=("off", "gain", "gain_wb"), default="off",
                    help="fit one exposure gain per training frame (gain_wb: one per frame and RGB channel, white "
                         "balance), mean fixed to 1 per step, for phones that cannot lock exposure / white balance; "

@@ -251,7 +251,9 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
             on_stage(f"level {pi * len(levels) + li + 1} of {len(phases) * len(levels)} ({phase.name} {res}px)")
             data = level_data(records, res, cfg.coarse_to_fine, mesh_t, frames_t, cfg.gbuffer_cache_mb,
                               # the last level's views go in metrics.json; every level's gate the normals
-                              count_views=li == len(levels) - 1 or cfg.normal_min_views > 0)
+                              # (--normal-min-views) and scale the gn prior (--evidence-prior-views)
+                              count_views=li == len(levels) - 1 or cfg.normal_min_views > 0
+                              or (cfg.solver == "gn" and cfg.evidence_prior_views > 0))
 
             def stop_check():
                 nonlocal total_iters
@@ -334,6 +336,11 @@ def views_summary(views: torch.Tensor | None, normal_min_views: int = 0) -> View
                         else None)
 
 
+# measured on the very short benchmark capture (docs/benchmarks.md, "The evidence prior's weight")
+FEW_VIEWS_PRIOR_HINT = ("; with noisy frames (8-bit, a phone's), --solver gn --evidence-prior-views 30 also keeps the "
+                        "albedo and gain of texels seen once or twice near their neighbourhood's")
+
+
 def views_warning(steps: list[StepMetrics]) -> str | None:
     """One line when the median texel was seen from fewer than FEW_VIEWS_WARNING frames in some step (a
     very short capture): with one or two views a normal map cannot be told from albedo and shading, and
@@ -346,9 +353,9 @@ def views_warning(steps: list[StepMetrics]) -> str | None:
             if v.share_normal_fixed:
                 return (head + f"{100 * v.share_normal_fixed:.0f}% of them held the normal of the coarser level, "
                         "the mesh's at the first (--normal-min-views), so the map has little detail there; capture more views "
-                        "(the paper had dozens per texel)")
+                        "(the paper had dozens per texel)" + FEW_VIEWS_PRIOR_HINT)
             return (head + "its normal map may be worse than the mesh's own normals; capture more views (the "
-                    "paper had dozens per texel), or pass --normal-min-views 3")
+                    "paper had dozens per texel), or pass --normal-min-views 3" + FEW_VIEWS_PRIOR_HINT)
     return None
 
 

@@ -156,25 +156,42 @@ class Prior:
     coarser level's answer, upsampled; flat normals at the first), τ_p = `evidence_prior` × the median
     over seen texels of H_k,pp at the level's start. A texel with much evidence barely feels it; one whose
     records fix some direction poorly (seen once, grazing, at a chart border) stays near its neighbourhood's
-    coarse value instead of taking whatever value those few records allow."""
+    coarse value instead of taking whatever value those few records allow. With `evidence_prior_views` = V0
+    a texel's τ is also multiplied by `scale` = max(1, V0 / max(V, 1)), V the frames that see it
+    (`views_scale`)."""
 
-    def __init__(self, tau: torch.Tensor, center: dict[str, torch.Tensor]):
+    def __init__(self, tau: torch.Tensor, center: dict[str, torch.Tensor], scale: torch.Tensor | None = None):
         self.tau, self.center = tau, center  # (P,), map -> (C,R,R)
+        self.scale = 1.0 if scale is None else scale.reshape(-1).to(tau.dtype)  # (R*R,) or 1
+
+    @staticmethod
+    def views_scale(cfg: FitConfig, views: torch.Tensor | None) -> torch.Tensor | None:
+        """(R,R): each texel's multiplier of τ, max(1, V0 / max(V, 1)) for V0 = `evidence_prior_views` and V its
+        views (`LevelData.views`); None where V0 is 0. In a Gaussian picture the prior weight that balances a
+        texel's data against the spread of its detail is σ² / (n σ_d²) for n independent looks: a texel seen
+        by one frame has one shading value per channel, however many of that frame's pixels it holds, and fits
+        that frame's noise."""
+        v0 = cfg.evidence_prior_views
+        if v0 <= 0:
+            return None
+        if views is None:
+            raise ValueError("evidence_prior_views needs the level's views: level_data(..., count_views=True)")
+        return (v0 / views.clamp_min(1).to(torch.float64)).clamp_min(1.0)
 
     @classmethod
     def at_start(cls, eq: "NormalEquations", layout: Layout, variables: FitVariables, weight: float,
-                 cover: torch.Tensor) -> "Prior":
+                 cover: torch.Tensor, scale: torch.Tensor | None = None) -> "Prior":
         seen = cover.reshape(-1) > 0
         diag = eq.tex[:, layout.diag][seen]
         tau = weight * (diag.median(dim=0).values if len(diag) else torch.zeros(layout.P, dtype=eq.tex.dtype))
-        return cls(tau.to(eq.tex.dtype), {k: variables.tensors[k].detach().clone() for k in layout.maps})
+        return cls(tau.to(eq.tex.dtype), {k: variables.tensors[k].detach().clone() for k in layout.maps}, scale)
 
     def add(self, acc: torch.Tensor, layout: Layout, variables: FitVariables) -> float:
         """Add the prior's gradient and curvature to the per-texel sums; returns its value."""
         value = 0.0
         for k, sl in layout.map_slices.items():
             d = (variables.tensors[k].detach() - self.center[k]).reshape(sl.stop - sl.start, -1)  # (C, R*R)
-            tau = self.tau[sl][:, None]
+            tau = self.tau[sl][:, None] * self.scale  # (C, R*R) or (C, 1)
             for j, p in enumerate(range(sl.start, sl.stop)):
                 acc[:, layout.diag[p]] += tau[j]
                 acc[:, layout.n_sym + p] += tau[j] * d[j]
@@ -182,7 +199,7 @@ class Prior:
         return value
 
     def value(self, layout: Layout, variables: FitVariables) -> float:
-        return sum(0.5 * float((self.tau[sl][:, None] * (variables.tensors[k].detach() - self.center[k])
+        return sum(0.5 * float((self.tau[sl][:, None] * self.scale * (variables.tensors[k].detach() - self.center[k])
                                 .reshape(sl.stop - sl.start, -1).square()).sum()) for k, sl in layout.map_slices.items())
 
 
@@ -565,7 +582,8 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
         floor = state.optimizer["gn_floor"]
         if state.optimizer["gn_tau"] is not None:
             prior = Prior(state.optimizer["gn_tau"].to(variables.tensors["normal"].device),
-                          {k: v.to(variables.tensors[k].device) for k, v in state.optimizer["gn_center"].items()})
+                          {k: v.to(variables.tensors[k].device) for k, v in state.optimizer["gn_center"].items()},
+                          Prior.views_scale(cfg, data.views))
         best = {k: v.to(variables.tensors[k].device) for k, v in state.optimizer["gn_accepted"].items()}
         _restore(variables, best)
     bar = progress_bar(total=sched.gn_iterations, initial=state.iteration, desc=desc, unit="it", enabled=progress)
@@ -579,7 +597,7 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
     while not done and state.iteration < sched.gn_iterations:
         trial = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
         if eq is None and prior is None and cfg.evidence_prior > 0:  # the level's first pass: θ = c, value 0
-            prior = Prior.at_start(trial, layout, variables, cfg.evidence_prior, cover)
+            prior = Prior.at_start(trial, layout, variables, cfg.evidence_prior, cover, Prior.views_scale(cfg, data.views))
             prior.add(trial.tex, layout, variables)
         if lowpass is not None:  # after the prior's τ, which is the data's curvature alone
             trial.loss += lowpass.add(trial.tex, layout, variables)
