@@ -43,6 +43,10 @@ class FitConfig:
     # solver gn: a texel seen by V < this many of a level's frames has its evidence prior × this / max(V, 1)
     # (polarface.optim.gauss_newton.Prior.views_scale): one or two looks fit those frames' noise. 0: off
     evidence_prior_views: float = 0.0
+    # solver gn: candidate weights of the evidence prior; where given, every level chooses among them by
+    # held-out frames (polarface.optim.prior_choice; `--evidence-prior auto`) and `evidence_prior` is unused.
+    # Empty: `evidence_prior` everywhere
+    evidence_prior_choices: tuple[float, ...] = ()
     backend: str = "reference"  # batch loss: "reference" (render + autograd) or "fast" (fused numba kernel, CPU)
     gbuffer_cache_mb: float = 2048.0  # keep a level's records decoded (~113 B each) when they fit in this
     # Memory (docs/reconstruction.md, "Memory budget"): the peak the plan must fit in, MB (0: the free
@@ -109,6 +113,8 @@ class FitConfig:
         d = dict(d)
         sched = ScheduleConfig(**{k: tuple(v) if k == "levels" else v for k, v in d.pop("schedule").items()})
         d["lobe_exponents"] = tuple(d["lobe_exponents"])
+        if "evidence_prior_choices" in d:
+            d["evidence_prior_choices"] = tuple(d["evidence_prior_choices"])
         return cls(schedule=sched, **d)
 
     def dumps(self) -> str:

@@ -185,12 +185,15 @@ def test_damped_step_lowers_the_loss(step):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("backend,prior_views", [("reference", 0.0), ("fast", 0.0), ("fast", 8.0)])
-def test_gn_run_resumes_exactly_from_a_mid_level_checkpoint(synthetic_tiny_capture, tmp_path, backend, prior_views):
+@pytest.mark.parametrize("backend,prior_views,choices,stop_in", [
+    ("reference", 0.0, (), "second"), ("fast", 0.0, (), "second"), ("fast", 8.0, (), "second"),
+    ("fast", 0.0, (0.01, 0.3), "choosing"), ("fast", 0.0, (0.01, 0.3), "after choosing")])
+def test_gn_run_resumes_exactly_from_a_mid_level_checkpoint(synthetic_tiny_capture, tmp_path, backend, prior_views,
+                                                            choices, stop_in):
     """--solver gn on the tiny capture, with the autograd sums and with the fused kernels (and with the
-    prior scaled by each texel's views, whose scale is rebuilt on resume): every level's loss only falls
-    (rejected steps are undone), and a run killed mid-level after a checkpoint resumes to bit-identical
-    maps and α."""
+    prior scaled by each texel's views, whose scale is rebuilt on resume; and with the last level's weight
+    chosen by held-out frames, stopped while choosing or after): every level's loss only falls (rejected
+    steps are undone), and a run killed mid-level after a checkpoint resumes to bit-identical maps and α."""
     import numpy as np
 
     if backend == "fast":
@@ -201,7 +204,8 @@ def test_gn_run_resumes_exactly_from_a_mid_level_checkpoint(synthetic_tiny_captu
     from polarface.rundir import read_run_dir
 
     cfg = make_config("smoke", resolution=64, levels=(16, 32, 64), solver="gn", gn_iterations=6,
-                      checkpoint_minutes=0.0, backend=backend, evidence_prior_views=prior_views)
+                      checkpoint_minutes=0.0, backend=backend, evidence_prior_views=prior_views,
+                      evidence_prior_choices=choices)
     full = tmp_path / "full"
     m = reconstruct(synthetic_tiny_capture, full, cfg, progress=False)
     for step in m.steps:
@@ -210,10 +214,21 @@ def test_gn_run_resumes_exactly_from_a_mid_level_checkpoint(synthetic_tiny_captu
             assert all(b <= a for a, b in zip(h, h[1:])), (step.name, lv.resolution, h)
             assert h[-1] < h[0], (step.name, lv.resolution, h)
     part = tmp_path / "part"
-    with pytest.raises(FitInterrupted):  # the diffuse step's second level, iteration 3
-        reconstruct(synthetic_tiny_capture, part, cfg, progress=False,
-                    stop_after_iterations=m.steps[0].levels[0].iterations + 3)
-    reconstruct(synthetic_tiny_capture, part, cfg, progress=False, resume=True)
+    first, second, last = m.steps[0].levels
+
+    def chose(lv):  # the iterations a level counts while choosing its weight: every choosing pass but the first
+        return (lv.evidence_prior or {"passes": 1})["passes"] - 1
+
+    done2 = first.iterations + chose(first) + second.iterations + chose(second)
+    stop = {"second": first.iterations + chose(first) + 3,  # the diffuse step's second level, its third pass
+            # the last level: the third pass of choosing (nothing saved: the level starts again) or the main
+            # loop's second iteration after it (checkpointed with the choice)
+            "choosing": done2 + 3, "after choosing": done2 + chose(last) + 2}
+    with pytest.raises(FitInterrupted):
+        reconstruct(synthetic_tiny_capture, part, cfg, progress=False, stop_after_iterations=stop[stop_in])
+    b_metrics = reconstruct(synthetic_tiny_capture, part, cfg, progress=False, resume=True)
+    if choices:
+        assert [lv.evidence_prior for lv in b_metrics.steps[0].levels] == [lv.evidence_prior for lv in m.steps[0].levels]
     a, b = read_run_dir(full), read_run_dir(part)
     for k in a.textures:
         np.testing.assert_array_equal(a.textures[k], b.textures[k], err_msg=k)
@@ -240,8 +255,8 @@ def test_convergence_rule():
     assert not gn.converged_gn(gain_5e3, coarse) and not gn.converged_gn(gain_5e3, cfg, first)
 
 
-@pytest.mark.parametrize("bad", ["-0.1", "nan", "inf", "much"])
-def test_evidence_prior_must_be_a_finite_nonnegative_number(bad, capsys):
+@pytest.mark.parametrize("bad", ["-0.1", "nan", "inf", "much", "0.1,x", ",", "0.1,-1", "automatic"])
+def test_evidence_prior_must_be_a_finite_nonnegative_number(bad, capsys):  # or auto, or a list of them
     from polarface.cli import main
 
     with pytest.raises(SystemExit) as e:

@@ -22,6 +22,19 @@ OLD = {"phases": [{"name": "diffuse", "frames": 32, "records": 381432, "record_b
        "diffuse_scale_parallel": [1.0, 1.0, 1.0]}
 
 
+CHOICE = {"weight": 0.1, "held_out_loss": {"0.1": 0.0123, "0.01": 0.0125}, "held_frames": 4, "passes": 21}
+
+
+def test_a_levels_evidence_prior_choice_reads_and_writes_back_unchanged(tmp_path):
+    d = copy.deepcopy(OLD)
+    d["phases"][0]["levels"][0]["evidence_prior"] = CHOICE
+    path = tmp_path / "metrics.json"
+    path.write_text(json.dumps(d))
+    m = RunMetrics.read(path)
+    assert m.steps[0].levels[0].evidence_prior == CHOICE
+    assert m.to_json() == d
+
+
 def test_an_old_file_reads_with_its_newer_keys_none_and_writes_back_unchanged(tmp_path):
     path = tmp_path / "metrics.json"
     path.write_text(json.dumps(OLD))
@@ -40,6 +53,12 @@ def test_an_old_file_reads_with_its_newer_keys_none_and_writes_back_unchanged(tm
     (lambda d: d.update(phases={}), "phases", "a list"),
     (lambda d: d.update(diffuse_scale_parallel=[1, "a", 1]), "diffuse_scale_parallel", "a list of numbers"),
     (lambda d: d.update(evidence={"chart_texels": 3}), "evidence.filled_texels", "an integer"),
+    (lambda d: d["phases"][0]["levels"][0].update(evidence_prior=[0.1]), "phases[0].levels[0].evidence_prior",
+     "an object"),
+    (lambda d: d["phases"][0]["levels"][0].update(evidence_prior={**CHOICE, "held_out_loss": {"0.1": "low"}}),
+     "phases[0].levels[0].evidence_prior.held_out_loss.0.1", "a number"),
+    (lambda d: d["phases"][0]["levels"][0].update(evidence_prior={k: v for k, v in CHOICE.items() if k != "weight"}),
+     "phases[0].levels[0].evidence_prior.weight", "a number"),
 ])
 def test_a_malformed_file_is_one_input_error_naming_the_key(tmp_path, change, key, expected):
     d = copy.deepcopy(OLD)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from polarface.config import ABLATIONS, FitConfig, make_config
 from polarface.jobs.baselines import BASELINES
+from polarface.optim.prior_choice import AUTO_CHOICES
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "results"
 QUICK_ITERATIONS = 100  # per level, fixed (min = max) in the quick suite
@@ -83,7 +84,8 @@ PRIOR_BASES = {"gn": ({"solver": "gn"}, "--solver gn"),
                        "--solver gn --fit-diffuse-falloff --normal-min-views 3")}
 PRIOR_WEIGHTS = {"_fast": ({}, ""), **{f"_ep{w:g}": ({"evidence_prior": w}, f" --evidence-prior {w:g}") for w in (0.03, 0.1, 0.2, 1.0)},
                  **{f"_pv{v}": ({"evidence_prior_views": float(v)}, f" --evidence-prior-views {v}") for v in (10, 30)},
-                 "_ep0.1_lp3": ({"evidence_prior": 0.1, "normal_lowpass": 3.0}, " --evidence-prior 0.1 --normal-lowpass 3")}
+                 "_ep0.1_lp3": ({"evidence_prior": 0.1, "normal_lowpass": 3.0}, " --evidence-prior 0.1 --normal-lowpass 3"),
+                 "_auto": ({"evidence_prior_choices": AUTO_CHOICES}, " --evidence-prior auto")}
 PRIOR_METHODS = {f"{b}{w}": ({**bo, **wo, "backend": "fast"}, f"reconstruct {bd}{wd} --backend fast")
                  for b, (bo, bd) in PRIOR_BASES.items() for w, (wo, wd) in PRIOR_WEIGHTS.items()}
 PRIOR_METHODS["gn_holdall"] = ({"solver": "gn", "normal_min_views": 1000, "backend": "fast"},

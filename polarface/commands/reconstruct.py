@@ -20,6 +20,7 @@ from polarface.commands.options import (
     workers_arg,
 )
 from polarface.config import ABLATIONS, PRESETS
+from polarface.optim.prior_choice import AUTO_CHOICES
 
 EXAMPLE = "polarface reconstruct my_capture --out my_run"
 
@@ -39,6 +40,18 @@ def _saved_choices(a) -> tuple[str, object]:
     return preset, res
 
 
+def prior_weights(text: str) -> tuple[float, ...]:
+    """--evidence-prior: one weight, `auto` or a comma-separated list of weights to choose among."""
+    import argparse
+
+    if text.strip() == "auto":
+        return AUTO_CHOICES
+    parts = [t for t in text.split(",") if t.strip()]
+    if not parts:
+        raise argparse.ArgumentTypeError(f"expected a number, 'auto' or numbers separated by commas, got {text!r}")
+    return tuple(nonnegative_float(t.strip()) for t in parts)
+
+
 def run(a) -> None:
     from polarface.errors import InputError
     from polarface.failures import Failure, append_trace, explain
@@ -49,7 +62,10 @@ def run(a) -> None:
 
     overrides = {"seed": a.seed, "backend": a.backend, "fit_exposure": a.fit_exposure, "solver": a.solver}
     if a.evidence_prior is not None:
-        overrides["evidence_prior"] = a.evidence_prior
+        if len(a.evidence_prior) == 1:
+            overrides["evidence_prior"] = a.evidence_prior[0]
+        else:
+            overrides["evidence_prior_choices"] = a.evidence_prior
     if a.fit_diffuse_falloff:
         overrides["fit_diffuse_falloff"] = True
     if a.evidence_prior_views is not None:
@@ -167,9 +183,12 @@ def add_parser(subparsers) -> None:
     s.add_argument("--solver", choices=("adam", "gn"), default="adam",
                    help="adam: the paper's Adam on 4-frame batches; gn: damped Gauss-Newton on full passes over each "
                         "level's records with an evidence prior (docs/reconstruction.md, \"Solvers\") (default: adam)")
-    s.add_argument("--evidence-prior", type=nonnegative_float, default=None, metavar="W",
+    s.add_argument("--evidence-prior", type=prior_weights, default=None, metavar="W|auto|W1,W2,...",
                    help="--solver gn: weight of the prior that holds thinly seen texels near the coarser level's "
-                        "value, relative to the median texel's curvature; 0 fits the paper's loss alone (default: 0.01)")
+                        "value, relative to the median texel's curvature; 0 fits the paper's loss alone. auto (= "
+                        f"{','.join(f'{w:g}' for w in AUTO_CHOICES)}) or a list: every level chooses among these weights by "
+                        "how well its maps predict held-out frames (one in 5; docs/reconstruction.md, \"Solvers\") "
+                        "(default: 0.01)")
     s.add_argument("--evidence-prior-views", type=nonnegative_float, default=None, metavar="V",
                    help="--solver gn: a texel seen by fewer than V of a level's frames has its evidence prior multiplied "
                         "by V / (its views): one or two looks fit those frames' noise (docs/reconstruction.md, "

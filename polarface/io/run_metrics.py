@@ -38,12 +38,15 @@ class LevelMetrics:
     touched_texels: int  # texels some record touches
     peak_rss_mb: float  # MB (2**20 bytes), peak RSS of the process when the level ended
     loss_history: list[float] | None = None  # loss of every iteration, rounded to 7 digits; None: written before 2026-12-16
+    # solver gn with --evidence-prior auto: {"weight": chosen, "held_out_loss": {candidate:
+    # loss}, "held_frames": n, "passes": n} (polarface.optim.prior_choice); None: no choice was made
+    evidence_prior: dict | None = None
 
     def to_json(self) -> dict:
         d = {"resolution": self.resolution, "iterations": self.iterations, "seconds": self.seconds,
              "final_loss": self.final_loss, "first_loss": self.first_loss, "converged": self.converged,
              "records": self.records, "frames": self.frames, "touched_texels": self.touched_texels,
-             "loss_history": self.loss_history, "peak_rss_mb": self.peak_rss_mb}
+             "loss_history": self.loss_history, "peak_rss_mb": self.peak_rss_mb, "evidence_prior": self.evidence_prior}
         return _drop_none(d)
 
     @classmethod
@@ -53,7 +56,20 @@ class LevelMetrics:
                    first_loss=r.get("first_loss", FLOAT), converged=r.get("converged", BOOL),
                    records=r.get("records", INT), frames=r.get("frames", INT),
                    touched_texels=r.get("touched_texels", INT), peak_rss_mb=r.get("peak_rss_mb", FLOAT),
-                   loss_history=r.numbers("loss_history", optional=True))
+                   loss_history=r.numbers("loss_history", optional=True),
+                   evidence_prior=_prior_choice(r))
+
+
+def _prior_choice(r: JsonReader) -> dict | None:
+    """A level's `evidence_prior` object, its values checked (None where it is missing)."""
+    if r.get("evidence_prior", DICT, optional=True) is None:
+        return None
+    c = r.sub("evidence_prior")
+    losses = c.sub("held_out_loss")
+    for k in losses.d:
+        losses.get(k, FLOAT)
+    return {"weight": c.get("weight", FLOAT), "held_out_loss": dict(losses.d),
+            "held_frames": c.get("held_frames", INT), "passes": c.get("passes", INT)}
 
 
 @dataclass

@@ -277,6 +277,12 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
                 log.info("%s level %d: %d iterations, loss %.6f, %s, %d records, %.1f s", phase.name, res,
                          result.iterations, result.final_loss, "converged" if result.converged else "max iterations",
                          result.records, result.seconds)
+                if result.evidence_prior is not None:
+                    ch = result.evidence_prior
+                    log.info("%s level %d: evidence prior %g chosen by %d held-out frames (held-out loss %s; %d passes)",
+                             phase.name, res, ch["weight"], ch["held_frames"],
+                             ", ".join(f"{k}: {v:.6f}" for k, v in ch["held_out_loss"].items()) or "none held out",
+                             ch["passes"])
                 lstate = LevelState()
                 if li == len(levels) - 1:
                     ev = data.evidence.cpu().numpy()

@@ -171,6 +171,8 @@ class LevelResult:
     frames: int
     touched_texels: int
     loss_history: list[float] = field(default_factory=list)  # the loss of every iteration (report's curves)
+    # solver gn, --evidence-prior auto: the level's weight chosen (`prior_choice.PriorChoice.to_json`)
+    evidence_prior: dict | None = None
 
 
 def converged(history: list[float], cfg: FitConfig) -> bool:

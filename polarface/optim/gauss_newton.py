@@ -41,6 +41,7 @@ from polarface.optim.losses import l1_toward_zero, total_variation
 from polarface.optim.lowpass import NormalLowpass
 from polarface.optim.params import FitVariables
 from polarface.optim.phases import Phase
+from polarface.optim.prior_choice import PriorChoice, frame_chunks, record_count, split_frames, weight_key
 from polarface.optim.weights import observation_weight
 from polarface.progress import progress as progress_bar
 from polarface.render.renderer import Lighting, sample_textures, shade
@@ -203,10 +204,9 @@ class Prior:
                                 .reshape(sl.stop - sl.start, -1).square()).sum()) for k, sl in layout.map_slices.items())
 
 
-def level_loss(variables: FitVariables, phase: Phase, chunks: Callable[[], Iterable[GBuffer]],
-               light_rgb: torch.Tensor, cfg: FitConfig, resolution: int, prior: Prior | None = None) -> float:
-    """The level's whole objective at the current variables: mean |W (value − target)| over every record
-    and channel (eq. (6)), plus the ambient regularizers when the step trains k_a."""
+def data_loss(variables: FitVariables, phase: Phase, chunks: Callable[[], Iterable[GBuffer]],
+              light_rgb: torch.Tensor, cfg: FitConfig, resolution: int) -> float:
+    """Mean |W (value − target)| over every record and channel `chunks()` yields (eq. (6)'s data term)."""
     layout = Layout(phase.trainable)
     total, n = 0.0, 0
     tex = variables.textures()
@@ -216,8 +216,15 @@ def level_loss(variables: FitVariables, phase: Phase, chunks: Callable[[], Itera
                              resolution, with_leaves=False)
             total += float(e.abs().sum(dtype=torch.float64))
             n += e.numel()
-        extra = 0.0 if prior is None else prior.value(layout, variables)
-        return total / max(n, 1) + _regularizer(variables, phase, cfg) + extra
+    return total / max(n, 1)
+
+
+def level_loss(variables: FitVariables, phase: Phase, chunks: Callable[[], Iterable[GBuffer]],
+               light_rgb: torch.Tensor, cfg: FitConfig, resolution: int, prior: Prior | None = None) -> float:
+    """The level's whole objective at the current variables: the data term (`data_loss`), plus the
+    ambient regularizers when the step trains k_a and the evidence prior's value."""
+    extra = 0.0 if prior is None else prior.value(Layout(phase.trainable), variables)
+    return data_loss(variables, phase, chunks, light_rgb, cfg, resolution) + _regularizer(variables, phase, cfg) + extra
 
 
 def _regularizer(variables: FitVariables, phase: Phase, cfg: FitConfig) -> float:
@@ -537,6 +544,89 @@ def _restore(variables: FitVariables, snap: dict[str, torch.Tensor]) -> None:
         variables.tensors[k] = v.clone()
 
 
+def _judge(trial: NormalEquations, eq: NormalEquations | None, lam: float, boost: float) -> tuple[bool, float, float]:
+    """Levenberg–Marquardt's control: whether the trial point is accepted (the first always is), and the
+    damping λ and step boost for the next step — an accepted step lowers λ (down to LAMBDA_MIN, then
+    lengthens the steps), a rejected one drops the boost or raises λ."""
+    if eq is None or trial.loss < eq.loss:
+        if lam > LAMBDA_MIN:
+            return True, max(lam / 3.0, LAMBDA_MIN), boost
+        return True, lam, min(boost * BOOST_RATE, MAX_BOOST)
+    if boost > 1.0:
+        return False, lam, 1.0
+    return False, min(lam * 4.0, LAMBDA_MAX), boost
+
+
+def _fit_to_convergence(variables: FitVariables, layout: Layout, phase: Phase, chunks, light_rgb: torch.Tensor,
+                        cfg: FitConfig, resolution: int, prior: Prior, cover: torch.Tensor, free, fused: bool,
+                        lowpass, stop_check=None) -> int:
+    """`fit_level_gn`'s iteration on the records `chunks()` yields, from the current variables to the
+    level's stopping rule, without checkpoints (a level interrupted here starts again); ends on the
+    accepted point. Returns the passes it took."""
+    lam, boost, floor, eq, best, hist = LAMBDA0, 1.0, None, None, None, []
+    while len(hist) < cfg.schedule.gn_iterations:
+        trial = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
+        if lowpass is not None:
+            trial.loss += lowpass.add(trial.tex, layout, variables)
+        if not math.isfinite(trial.loss):
+            raise FloatingPointError(f"loss became {trial.loss} while choosing the evidence prior at level {resolution}")
+        accepted, lam, boost = _judge(trial, eq, lam, boost)
+        if accepted:
+            eq, best = trial, _snapshot(variables, layout)
+        else:
+            _restore(variables, best)
+        del trial
+        floor = IRLS_FLOOR * eq.mean_abs
+        hist.append(eq.loss)
+        if stop_check is not None:
+            stop_check()
+        if converged_gn(hist, cfg, resolution) or lam >= LAMBDA_MAX:
+            break
+        _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost, free, fused))
+    if best is not None:
+        _restore(variables, best)
+    return len(hist)
+
+
+def choose_prior(variables: FitVariables, layout: Layout, phase: Phase, data: LevelData, mesh: MeshTensors,
+                 frames: FrameTable, light_rgb: torch.Tensor, cfg: FitConfig, resolution: int, cover: torch.Tensor,
+                 free, fused: bool, lowpass, stop_check=None) -> tuple[Prior, PriorChoice]:
+    """The evidence prior of a level with its weight chosen among `cfg.evidence_prior_choices`
+    by held-out frames (`polarface.optim.prior_choice`). Leaves the variables where the level started,
+    to be fitted on all its frames with the chosen weight (continuing from a candidate's answer, fitted
+    on the training frames, ends within the stopping rule's tolerance of that answer: measured, α stays
+    0.03 off where a fresh fit's is not; docs/benchmarks.md). τ per unit
+    weight is taken at the level's start over all its records, and scaled by the training frames' share of
+    the records while choosing, so each texel's prior-to-data balance is the one the final fit has."""
+    scale = Prior.views_scale(cfg, data.views)
+    first = normal_equations(variables, phase, lambda: _record_chunks(data, mesh, frames), light_rgb, cfg,
+                             resolution, None, None)
+    unit = Prior.at_start(first, layout, variables, 1.0, cover, scale)  # centre: the level's starting maps
+    start = _snapshot(variables, layout)
+    del first
+    candidates = sorted(set(float(w) for w in cfg.evidence_prior_choices), reverse=True)  # ties: the strongest
+    split = split_frames(len(data.frame_ids))
+    if split is None:
+        return Prior(unit.tau * candidates[0], unit.center, scale), PriorChoice(candidates[0], passes=1)
+    train, held = split
+    share = record_count(data, train) / max(len(data.records), 1)
+    losses: dict[str, float] = {}
+    chosen, chosen_loss, passes = candidates[0], math.inf, 1
+    for w in candidates:
+        _restore(variables, start)
+        passes += _fit_to_convergence(variables, layout, phase,
+                                      lambda: frame_chunks(data, train, mesh, frames, CHUNK_RECORDS), light_rgb,
+                                      cfg, resolution, Prior(unit.tau * (w * share), unit.center, scale), cover,
+                                      free, fused, lowpass, stop_check)
+        loss = data_loss(variables, phase, lambda: frame_chunks(data, held, mesh, frames, CHUNK_RECORDS),
+                         light_rgb, cfg, resolution)
+        losses[weight_key(w)] = loss
+        if loss < chosen_loss:
+            chosen, chosen_loss = w, loss
+    _restore(variables, start)
+    return Prior(unit.tau * chosen, unit.center, scale), PriorChoice(chosen, losses, len(held), passes)
+
+
 STALL_WINDOW = 4  # ... or the last STALL_WINDOW iterations together gained less than 2 gn_rel_tol
 
 
@@ -577,17 +667,24 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
     lam, boost, floor, prior = LAMBDA0, 1.0, None, None
     best: dict[str, torch.Tensor] | None = None
     eq: NormalEquations | None = None
+    choice: PriorChoice | None = None
     if state.optimizer is not None:  # resumed: back to the accepted point, whose sums are taken again
         lam, boost = float(state.optimizer["gn_lambda"]), float(state.optimizer["gn_boost"])
         floor = state.optimizer["gn_floor"]
+        if state.optimizer.get("gn_choice") is not None:
+            choice = PriorChoice.from_json(state.optimizer["gn_choice"])
         if state.optimizer["gn_tau"] is not None:
             prior = Prior(state.optimizer["gn_tau"].to(variables.tensors["normal"].device),
                           {k: v.to(variables.tensors[k].device) for k, v in state.optimizer["gn_center"].items()},
                           Prior.views_scale(cfg, data.views))
         best = {k: v.to(variables.tensors[k].device) for k, v in state.optimizer["gn_accepted"].items()}
         _restore(variables, best)
-    bar = progress_bar(total=sched.gn_iterations, initial=state.iteration, desc=desc, unit="it", enabled=progress)
     done = converged_gn(state.history, cfg, resolution) or len(data.records) == 0
+    if (cfg.evidence_prior_choices and best is None and state.iteration == 0
+            and not done):  # the prior's weight chosen by held-out frames first
+        prior, choice = choose_prior(variables, layout, phase, data, mesh, frames, light_rgb, cfg, resolution, cover,
+                                     free, fused, lowpass, stop_check)
+    bar = progress_bar(total=sched.gn_iterations, initial=state.iteration, desc=desc, unit="it", enabled=progress)
     if best is not None and not done:
         eq = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
         if lowpass is not None:
@@ -603,18 +700,11 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
             trial.loss += lowpass.add(trial.tex, layout, variables)
         if not math.isfinite(trial.loss):
             raise FloatingPointError(f"loss became {trial.loss} at iteration {state.iteration} of level {resolution}")
-        if eq is None or trial.loss < eq.loss:  # accept: the point and its sums
+        accepted, lam, boost = _judge(trial, eq, lam, boost)
+        if accepted:  # the point and its sums
             eq, best = trial, _snapshot(variables, layout)
-            if lam > LAMBDA_MIN:
-                lam = max(lam / 3.0, LAMBDA_MIN)
-            else:
-                boost = min(boost * BOOST_RATE, MAX_BOOST)
-        else:  # reject: back to the accepted point, more damping
+        else:  # back to the accepted point
             _restore(variables, best)
-            if boost > 1.0:
-                boost = 1.0
-            else:
-                lam = min(lam * 4.0, LAMBDA_MAX)
         del trial
         floor = IRLS_FLOOR * eq.mean_abs
         state.history.append(eq.loss)
@@ -632,7 +722,8 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
             state.optimizer = {"gn_lambda": lam, "gn_boost": boost, "gn_floor": eq.floor,
                                "gn_accepted": {k: v.cpu() for k, v in best.items()},
                                "gn_tau": None if prior is None else prior.tau.cpu(),
-                               "gn_center": {} if prior is None else {k: v.cpu() for k, v in prior.center.items()}}
+                               "gn_center": {} if prior is None else {k: v.cpu() for k, v in prior.center.items()},
+                               "gn_choice": None if choice is None else choice.to_json()}
             checkpoint(state)
             last_ckpt = time.monotonic()
         if wants_stop:
@@ -644,4 +735,5 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
     hist = state.history
     return LevelResult(resolution, state.iteration, time.perf_counter() - t0, hist[-1] if hist else float("nan"),
                        hist[0] if hist else float("nan"), converged_gn(hist, cfg, resolution), len(data.records),
-                       len(data.frame_ids), int(data.touched.sum()), [round(v, 7) for v in hist])
+                       len(data.frame_ids), int(data.touched.sum()), [round(v, 7) for v in hist],
+                       None if choice is None else choice.to_json())

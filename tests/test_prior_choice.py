@@ -1,0 +1,87 @@
+"""Choosing the evidence prior's weight by held-out frames (polarface.optim.prior_choice, --evidence-prior
+auto): which frames are held out, that the chunks hold exactly those frames' records, the option's parsing
+and a whole run's choice on the tiny capture, in metrics.json and the log."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from polarface.config import FitConfig, make_config
+from polarface.optim import prior_choice as pc
+
+
+def test_every_fifth_frame_is_held_out_between_training_ones():
+    assert pc.split_frames(pc.MIN_FRAMES - 1) is None
+    train, held = pc.split_frames(12)
+    assert held.tolist() == [2, 7]
+    assert sorted(train.tolist() + held.tolist()) == list(range(12))
+    train, held = pc.split_frames(pc.MIN_FRAMES)
+    assert len(held) == 1 and len(train) == pc.MIN_FRAMES - 1
+
+
+class _Data:
+    """The parts of LevelData that frame_chunks reads; decoded_range returns the record indices."""
+
+    def __init__(self, counts):
+        self.counts = torch.tensor(counts)
+        self.starts = torch.cumsum(self.counts, 0) - self.counts
+
+    def decoded_range(self, a, b, mesh, frames):
+        return torch.arange(a, b)
+
+
+def test_frame_chunks_hold_exactly_those_frames_records_in_bounded_pieces():
+    data = _Data([5, 0, 7, 3])
+    pieces = list(pc.frame_chunks(data, torch.tensor([0, 2, 3]), None, None, chunk=4))
+    assert all(len(p) <= 4 for p in pieces)
+    assert torch.cat(pieces).tolist() == list(range(0, 5)) + list(range(5, 12)) + list(range(12, 15))
+    assert list(pc.frame_chunks(data, torch.tensor([1]), None, None, chunk=4)) == []
+    assert pc.record_count(data, torch.tensor([0, 3])) == 8
+
+
+def test_the_choice_round_trips_through_json():
+    c = pc.PriorChoice(0.1, {"0.1": 0.5, "0.01": 0.6}, 3, 40)
+    assert pc.PriorChoice.from_json(json.loads(json.dumps(c.to_json()))) == c
+
+
+@pytest.mark.parametrize("text, expected", [("auto", pc.AUTO_CHOICES), ("0.05", (0.05,)), ("0.01,0.3", (0.01, 0.3)),
+                                            ("0.01, 0.1 ,1", (0.01, 0.1, 1.0))])
+def test_evidence_prior_takes_a_weight_auto_or_a_list(text, expected):
+    from polarface.commands.reconstruct import prior_weights
+
+    assert prior_weights(text) == expected
+
+
+def test_old_config_json_without_the_choices_reads():
+    d = make_config("smoke").to_json()
+    del d["evidence_prior_choices"]
+    assert FitConfig.from_json(d).evidence_prior_choices == ()
+    d["evidence_prior_choices"] = [0.01, 0.1]
+    assert FitConfig.from_json(d).evidence_prior_choices == (0.01, 0.1)
+
+
+@pytest.mark.slow
+def test_a_run_chooses_at_every_level_and_says_so(synthetic_tiny_capture, tmp_path):
+    """On the tiny noise-free capture (many views a texel) the maps fitted with 0.01 predict the held-out
+    frames better than with 1.0 at both steps' last level: the choice there is 0.01; every level records
+    its choice with both held-out losses in metrics.json and in reconstruct.log."""
+    pytest.importorskip("numba")
+    from polarface.jobs.reconstruct import reconstruct
+
+    cfg = make_config("smoke", resolution=64, levels=(16, 32, 64), solver="gn", gn_iterations=8, backend="fast",
+                      evidence_prior_choices=(1.0, 0.01))
+    out = tmp_path / "run"
+    m = reconstruct(synthetic_tiny_capture, out, cfg, progress=False)
+    for step in m.steps:
+        for lv in step.levels:
+            ch = lv.evidence_prior
+            assert set(ch["held_out_loss"]) == {"1", "0.01"} and ch["held_frames"] >= 1 and ch["passes"] > 2, ch
+            assert ch["weight"] == float(min(ch["held_out_loss"], key=ch["held_out_loss"].get))
+        ch = step.levels[-1].evidence_prior
+        assert ch["weight"] == 0.01 and ch["held_out_loss"]["0.01"] < ch["held_out_loss"]["1"], ch
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["phases"][1]["levels"][-1]["evidence_prior"]["weight"] == 0.01
+    assert "evidence prior 0.01 chosen by" in (out / "reconstruct.log").read_text()
