@@ -24,6 +24,11 @@ class ScheduleConfig:
     gn_iterations: int = 40
     gn_rel_tol: float = 1e-3
     gn_coarse_rel_tol: float = 0.0  # the levels before the last stop at this instead (0: gn_rel_tol)
+    # --evidence-prior auto: the candidates' fits while choosing stop at this (0: the level's own tolerance).
+    # Only the choice comes of them (the level then fits again from its start): measured, 1e-2 made the same
+    # choices on every benchmark capture in ~35 % less time, but flipped one on the tests' tiny capture,
+    # whose levels end after a few passes (docs/benchmarks.md), so it is not the default
+    gn_choice_rel_tol: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -110,7 +115,14 @@ class FitConfig:
 
     @classmethod
     def from_json(cls, d: dict) -> "FitConfig":
+        """The configuration `to_json` wrote; keys added since read as their defaults. A key this version
+        does not know (a newer polarface's, or a typo) is a ValueError naming it."""
         d = dict(d)
+        for known, obj, where in ((cls, d, ""), (ScheduleConfig, d.get("schedule", {}), "schedule.")):
+            unknown = sorted(set(obj) - {f.name for f in fields(known)}) if isinstance(obj, dict) else []
+            if unknown:
+                raise ValueError(f"unknown key {where}{unknown[0]} (this polarface does not have that option; "
+                                 "was the file written by a newer version?)")
         sched = ScheduleConfig(**{k: tuple(v) if k == "levels" else v for k, v in d.pop("schedule").items()})
         d["lobe_exponents"] = tuple(d["lobe_exponents"])
         if "evidence_prior_choices" in d:

@@ -5,6 +5,7 @@ and a whole run's choice on the tiny capture, in metrics.json and the log."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 import torch
@@ -82,6 +83,16 @@ def test_a_run_chooses_at_every_level_and_says_so(synthetic_tiny_capture, tmp_pa
             assert ch["weight"] == float(min(ch["held_out_loss"], key=ch["held_out_loss"].get))
         ch = step.levels[-1].evidence_prior
         assert ch["weight"] == 0.01 and ch["held_out_loss"]["0.01"] < ch["held_out_loss"]["1"], ch
+    # ScheduleConfig.gn_choice_rel_tol: a looser tolerance stops the candidates' fits sooner (the first level
+    # starts from the same point, so its candidates' histories agree up to the looser rule's stop: never more
+    # passes there), fewer passes spent choosing over the run
+    loose = reconstruct(synthetic_tiny_capture, tmp_path / "loose", replace(cfg, schedule=replace(
+        cfg.schedule, gn_choice_rel_tol=1e-2)), progress=False)
+
+    def passes(metrics):
+        return [lv.evidence_prior["passes"] for step in metrics.steps for lv in step.levels]
+
+    assert passes(loose)[0] <= passes(m)[0] and sum(passes(loose)) < sum(passes(m)), (passes(loose), passes(m))
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["phases"][1]["levels"][-1]["evidence_prior"]["weight"] == 0.01
     assert "evidence prior 0.01 chosen by" in (out / "reconstruct.log").read_text()

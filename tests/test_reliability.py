@@ -389,3 +389,28 @@ def test_atomic_png_write_failure(tmp_path, monkeypatch):
     assert target.read_bytes() == good  # the previous complete file, not half of the new one
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.png"]
     assert read_image(target).pixels.mean() == pytest.approx(64 / 255)
+
+
+@pytest.mark.parametrize("change, key, words", [
+    (lambda d: d.update(evidence_prior_mode="auto"), "evidence_prior_mode", "unknown key"),  # a newer version's
+    (lambda d: d["schedule"].update(gn_step="x"), "schedule.gn_step", "unknown key"),
+    (lambda d: d.pop("schedule"), "schedule", "missing"),
+])
+def test_resume_with_a_config_json_this_version_cannot_take_is_one_line(tmp_path, capsys, change, key, words):
+    """--resume with auto choices reads RUN_DIR/config.json: a key it does not know (written by a newer
+    polarface) or a missing one is one line naming the file and the key, before any work."""
+    from polarface.config import make_config
+    from polarface.io.config_file import read_config
+
+    cap = _capture(tmp_path / "cap")
+    run = tmp_path / "run"
+    run.mkdir()
+    d = make_config("smoke").to_json()
+    change(d)
+    (run / "config.json").write_text(json.dumps(d))
+    with pytest.raises(InputError) as e:
+        read_config(run / "config.json")
+    assert e.value.key == key and words in str(e.value), str(e.value)
+    rc = main(["reconstruct", str(cap), "--out", str(run), "--resume", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "config.json" in err and key in err and len(err.strip().splitlines()) == 1, err

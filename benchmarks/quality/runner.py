@@ -171,7 +171,7 @@ def _run_method(method: str, cfg_full: FitConfig, capture: Path, run: Path, devi
         return key
     cfg = variant_config(cfg_full, method)
     saved = _json_load(run / "config.json")
-    same = saved is not None and FitConfig.from_json(saved) == cfg
+    same = saved is not None and _config_or_none(saved) == cfg
     if same and (run / "metrics.json").is_file():
         return key
     resume = same and (run / "checkpoints" / "latest.pt").is_file()
@@ -179,6 +179,14 @@ def _run_method(method: str, cfg_full: FitConfig, capture: Path, run: Path, devi
         shutil.rmtree(run)
     reconstruct(_training_capture(method, capture), run, cfg, resume=resume, progress=progress)
     return key
+
+
+def _config_or_none(d: dict) -> FitConfig | None:
+    """A run's saved config.json, None where this version cannot take it (a key it does not know): redo the run."""
+    try:
+        return FitConfig.from_json(d)
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 def run_suite(suite_name: str, out: Path = DEFAULT_OUT, *, device: str = "cpu", scenes=None, methods=None,

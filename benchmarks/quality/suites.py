@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from polarface.config import ABLATIONS, FitConfig, make_config
+from polarface.config import ABLATIONS, FitConfig, make_config, with_overrides
 from polarface.jobs.baselines import BASELINES
 from polarface.optim.prior_choice import AUTO_CHOICES
 
@@ -85,7 +85,10 @@ PRIOR_BASES = {"gn": ({"solver": "gn"}, "--solver gn"),
 PRIOR_WEIGHTS = {"_fast": ({}, ""), **{f"_ep{w:g}": ({"evidence_prior": w}, f" --evidence-prior {w:g}") for w in (0.03, 0.1, 0.2, 1.0)},
                  **{f"_pv{v}": ({"evidence_prior_views": float(v)}, f" --evidence-prior-views {v}") for v in (10, 30)},
                  "_ep0.1_lp3": ({"evidence_prior": 0.1, "normal_lowpass": 3.0}, " --evidence-prior 0.1 --normal-lowpass 3"),
-                 "_auto": ({"evidence_prior_choices": AUTO_CHOICES}, " --evidence-prior auto")}
+                 "_auto": ({"evidence_prior_choices": AUTO_CHOICES}, " --evidence-prior auto"),
+                 # the candidates' fits at a looser tolerance (ScheduleConfig.gn_choice_rel_tol; no CLI option)
+                 "_auto_loose": ({"evidence_prior_choices": AUTO_CHOICES, "gn_choice_rel_tol": 1e-2},
+                                 " --evidence-prior auto, choosing at gn_choice_rel_tol 1e-2")}
 PRIOR_METHODS = {f"{b}{w}": ({**bo, **wo, "backend": "fast"}, f"reconstruct {bd}{wd} --backend fast")
                  for b, (bo, bd) in PRIOR_BASES.items() for w, (wo, wd) in PRIOR_WEIGHTS.items()}
 PRIOR_METHODS["gn_holdall"] = ({"solver": "gn", "normal_min_views": 1000, "backend": "fast"},
@@ -152,7 +155,7 @@ def variant_config(base: FitConfig, name: str) -> FitConfig:
     """The full method's configuration with an ablation switched on. `finest_only[_trilinear]` fits one level, so it
     gets the full method's total iteration budget (levels × per level, for min and max alike)."""
     if name in OPTIONS:
-        return replace(base, **OPTIONS[name])
+        return with_overrides(base, OPTIONS[name])  # schedule fields may be given flat
     cfg = replace(base, **ABLATIONS[DERIVED[name][0] if name in DERIVED else name])
     if name in ("finest_only", "finest_only_trilinear"):
         k = len(base.levels())

@@ -27,14 +27,12 @@ EXAMPLE = "polarface reconstruct my_capture --out my_run"
 
 def _saved_choices(a) -> tuple[str, object]:
     """--resume with auto choices: take the interrupted run's preset and resolution."""
-    from polarface.config import FitConfig
+    from polarface.io.config_file import read_config
 
     preset, res = a.preset, a.resolution
     cfg_file = a.out / "config.json"
     if a.resume and cfg_file.is_file() and "auto" in (preset, res):
-        import json
-
-        saved = FitConfig.from_json(json.loads(cfg_file.read_text()))
+        saved = read_config(cfg_file)
         preset = saved.preset if preset == "auto" else preset
         res = saved.resolution if res == "auto" else res
     return preset, res

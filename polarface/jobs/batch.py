@@ -230,9 +230,9 @@ def _choices(spec: RunSpec, run_dir: Path, resume: bool) -> tuple[str, int | str
     preset, res = spec.preset, spec.resolution
     cfg_file = run_dir / "config.json"
     if resume and cfg_file.is_file() and "auto" in (preset, res):
-        from polarface.config import FitConfig
+        from polarface.io.config_file import read_config
 
-        saved = FitConfig.from_json(json.loads(cfg_file.read_text(encoding="utf-8")))
+        saved = read_config(cfg_file)
         preset = saved.preset if preset == "auto" else preset
         res = saved.resolution if res == "auto" else res
     return preset, res

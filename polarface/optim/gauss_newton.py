@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -559,10 +560,11 @@ def _judge(trial: NormalEquations, eq: NormalEquations | None, lam: float, boost
 
 def _fit_to_convergence(variables: FitVariables, layout: Layout, phase: Phase, chunks, light_rgb: torch.Tensor,
                         cfg: FitConfig, resolution: int, prior: Prior, cover: torch.Tensor, free, fused: bool,
-                        lowpass, stop_check=None) -> int:
+                        lowpass, stop_check=None, rule: FitConfig | None = None) -> int:
     """`fit_level_gn`'s iteration on the records `chunks()` yields, from the current variables to the
-    level's stopping rule, without checkpoints (a level interrupted here starts again); ends on the
-    accepted point. Returns the passes it took."""
+    level's stopping rule (`converged_gn` with `rule`'s schedule, default cfg's), without checkpoints (a
+    level interrupted here starts again); ends on the accepted point. Returns the passes it took."""
+    rule = cfg if rule is None else rule
     lam, boost, floor, eq, best, hist = LAMBDA0, 1.0, None, None, None, []
     while len(hist) < cfg.schedule.gn_iterations:
         trial = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
@@ -580,7 +582,7 @@ def _fit_to_convergence(variables: FitVariables, layout: Layout, phase: Phase, c
         hist.append(eq.loss)
         if stop_check is not None:
             stop_check()
-        if converged_gn(hist, cfg, resolution) or lam >= LAMBDA_MAX:
+        if converged_gn(hist, rule, resolution) or lam >= LAMBDA_MAX:
             break
         _apply(variables, layout, *solve_step(eq, layout, lam, cover, boost, free, fused))
     if best is not None:
@@ -610,6 +612,8 @@ def choose_prior(variables: FitVariables, layout: Layout, phase: Phase, data: Le
         return Prior(unit.tau * candidates[0], unit.center, scale), PriorChoice(candidates[0], passes=1)
     train, held = split
     share = record_count(data, train) / max(len(data.records), 1)
+    tol = cfg.schedule.gn_choice_rel_tol
+    rule = cfg if tol <= 0 else replace(cfg, schedule=replace(cfg.schedule, gn_rel_tol=tol, gn_coarse_rel_tol=tol))
     losses: dict[str, float] = {}
     chosen, chosen_loss, passes = candidates[0], math.inf, 1
     for w in candidates:
@@ -617,7 +621,7 @@ def choose_prior(variables: FitVariables, layout: Layout, phase: Phase, data: Le
         passes += _fit_to_convergence(variables, layout, phase,
                                       lambda: frame_chunks(data, train, mesh, frames, CHUNK_RECORDS), light_rgb,
                                       cfg, resolution, Prior(unit.tau * (w * share), unit.center, scale), cover,
-                                      free, fused, lowpass, stop_check)
+                                      free, fused, lowpass, stop_check, rule)
         loss = data_loss(variables, phase, lambda: frame_chunks(data, held, mesh, frames, CHUNK_RECORDS),
                          light_rgb, cfg, resolution)
         losses[weight_key(w)] = loss

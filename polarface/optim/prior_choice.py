@@ -12,8 +12,8 @@ whose maps predict the held-out frames' records best (the level's weighted L1, e
 level then fits all its frames with, from its start again.
 A texel seen only by held-out frames stays at its starting value under every candidate and does not
 tell them apart; texels seen by a held-out frame and one or two others are the ones that decide.
-Every level chooses: measured on the benchmark heads, a strong prior at the last level alone does not
-do what a strong prior at every level does (docs/benchmarks.md).
+Every level chooses: on the benchmark heads the strong prior helps at the coarse levels too (W = 0.1 at
+every level against a choice at the last level only; docs/benchmarks.md).
 """
 
 from __future__ import annotations

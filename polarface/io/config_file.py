@@ -1,0 +1,29 @@
+"""RUN_DIR/config.json read back (`polarface reconstruct --resume`, `batch`): a file that is not JSON,
+or holds a key or value this version cannot take, is one InputError naming the file and the key."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from polarface.config import FitConfig
+from polarface.errors import InputError
+
+EXPECTED = "a config.json written by polarface reconstruct"
+
+
+def read_config(path: str | Path) -> FitConfig:
+    try:
+        d = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise InputError(path, f"cannot be read as JSON ({e})", expected=EXPECTED) from None
+    if not isinstance(d, dict):
+        raise InputError(path, "is not a JSON object", expected=EXPECTED)
+    try:
+        return FitConfig.from_json(d)
+    except KeyError as e:
+        raise InputError(path, "missing", key=str(e.args[0]), expected=EXPECTED) from None
+    except (TypeError, ValueError, AttributeError) as e:
+        m = re.match(r"unknown key (\S+)", str(e))
+        raise InputError(path, str(e), key=m.group(1) if m else None, expected=EXPECTED) from None
