@@ -5,6 +5,7 @@ and a whole run's choice on the tiny capture, in metrics.json and the log."""
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 
 import pytest
@@ -96,3 +97,24 @@ def test_a_run_chooses_at_every_level_and_says_so(synthetic_tiny_capture, tmp_pa
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["phases"][1]["levels"][-1]["evidence_prior"]["weight"] == 0.01
     assert "evidence prior 0.01 chosen by" in (out / "reconstruct.log").read_text()
+
+
+def test_the_plan_counts_the_passes_spent_choosing(synthetic_tiny_capture, tmp_path):
+    """The plan's passes a level with --evidence-prior auto: its own, plus one fit per candidate on the
+    training frames' share (4/5 at these frame counts) and one pass over all records — so its time estimate
+    grows by about that share, and the plan says why."""
+    from polarface.geometry.capture_geometry import load_capture
+    from polarface.jobs.plan import choosing_share, format_plan, make_plan
+
+    cap = load_capture(synthetic_tiny_capture)
+    base = make_plan(cap, tmp_path / "a", preset="smoke", resolution=64, overrides={"solver": "gn"})
+    auto = make_plan(cap, tmp_path / "b", preset="smoke", resolution=64,
+                     overrides={"solver": "gn", "evidence_prior_choices": (0.01, 0.1)})
+    for sb, sa in zip(base.steps, auto.steps):
+        for lb, la in zip(sb.levels, sa.levels):
+            share = choosing_share(auto.cfg, lb.frames)
+            assert 1.5 < share < 2.0, share  # two candidates on 4/5 of the frames
+            assert la.max_iterations == lb.max_iterations + math.ceil(share * lb.max_iterations) + 1
+    assert 2.0 < auto.estimate.fit_s_max / base.estimate.fit_s_max < 3.2
+    assert "each level first fits once per candidate weight (0.01, 0.1)" in format_plan(auto)
+    assert choosing_share(base.cfg, 20) == 0.0 and choosing_share(auto.cfg, pc.MIN_FRAMES - 1) == 0.0

@@ -9,6 +9,7 @@ keeps is the fit's own rule (`usable_at_level`: mip level l < 1 at that resoluti
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from polarface.geometry.survey import FrameSurvey, survey_frames
 from polarface.jobs import cost_model
 from polarface.jobs.reconstruct import train_frames
 from polarface.optim.phases import phases_for
+from polarface.optim.prior_choice import split_frames
 from polarface.optim.uncertainty import wanted as uncertainty_wanted
 from polarface.optim.weights import usable_at_level
 
@@ -148,6 +150,16 @@ def _kept(s: FrameSurvey, resolution: int, mip_selection: bool) -> float:
     return float(keep.sum()) * s.weight
 
 
+def choosing_share(cfg: FitConfig, frames: int) -> float:
+    """--evidence-prior auto: the passes a level spends choosing, as a share of its own fit's — one fit per
+    candidate on the training frames' share of the records (`optim.prior_choice`); 0 where nothing is chosen.
+    (Each choice also takes one pass over all the records, which the estimate adds.)"""
+    if cfg.solver != "gn" or not cfg.evidence_prior_choices or split_frames(frames) is None:
+        return 0.0
+    train, _ = split_frames(frames)
+    return len(set(cfg.evidence_prior_choices)) * len(train) / frames
+
+
 def steps_for(capture: Capture, cfg: FitConfig, surveys: dict[int, FrameSurvey]) -> tuple[cost_model.StepWork, ...]:
     """The frames and records of every step and level of `cfg` (records per level: the fit's rule)."""
     sched = cfg.schedule
@@ -161,8 +173,11 @@ def steps_for(capture: Capture, cfg: FitConfig, surveys: dict[int, FrameSurvey])
             kept = [k for k in (_kept(surveys[i], r, cfg.coarse_to_fine) for i in ids) if k > 0]
             n = len(kept)
             if cfg.solver == "gn":  # an iteration is a full pass; at least 3 (two accepted steps in a row)
-                levels.append(cost_model.LevelWork(r, sum(kept), n, sum(kept), min(3, sched.gn_iterations),
-                                                   sched.gn_iterations, "gn"))
+                lo, hi = min(3, sched.gn_iterations), sched.gn_iterations
+                extra = choosing_share(cfg, n)
+                levels.append(cost_model.LevelWork(r, sum(kept), n, sum(kept), lo + math.ceil(extra * lo) + 1,
+                                                   hi + math.ceil(extra * hi) + 1, "gn") if extra else
+                              cost_model.LevelWork(r, sum(kept), n, sum(kept), lo, hi, "gn"))
                 continue
             batch = sum(kept) / n * min(sched.batch_frames, n) if n else 0.0
             levels.append(cost_model.LevelWork(r, sum(kept), n, batch, it_min, sched.max_iterations))
@@ -311,8 +326,11 @@ def _mb(mb: float) -> str:
 def _its(cfg: FitConfig) -> str:
     s = cfg.schedule
     if cfg.solver == "gn":
+        choose = (f"; --evidence-prior auto: each level first fits once per candidate weight "
+                  f"({', '.join(f'{w:g}' for w in cfg.evidence_prior_choices)}) on 4/5 of its frames"
+                  if cfg.evidence_prior_choices else "")
         return (f"solver gn: 3-{s.gn_iterations} full passes a level (a level stops when an undamped step gains "
-                f"less than {s.gn_rel_tol:g} of its loss)")
+                f"less than {s.gn_rel_tol:g} of its loss){choose}")
     lo = min(s.max_iterations, max(s.min_iterations, 2 * s.window))
     return f"{lo} iterations a level" if lo == s.max_iterations else \
         f"{lo}-{s.max_iterations} iterations a level (a level stops when its loss settles)"
