@@ -7,6 +7,15 @@ import json
 from dataclasses import asdict, dataclass, field, fields, replace
 
 
+class UnknownConfigKey(ValueError):
+    """`FitConfig.from_json` met a key this version does not have (a newer polarface's option, a typo)."""
+
+    def __init__(self, key: str):
+        super().__init__(f"unknown key {key} (this polarface does not have that option; was the file written by a "
+                         "newer version?)")
+        self.key = key
+
+
 @dataclass(frozen=True)
 class ScheduleConfig:
     """Coarse-to-fine levels and the per-level stopping rule (shared by both phases)."""
@@ -26,7 +35,7 @@ class ScheduleConfig:
     gn_coarse_rel_tol: float = 0.0  # the levels before the last stop at this instead (0: gn_rel_tol)
     # --evidence-prior auto: the candidates' fits while choosing stop at this (0: the level's own tolerance).
     # Only the choice comes of them (the level then fits again from its start): measured, 1e-2 made the same
-    # choices on every benchmark capture in ~35 % less time, but flipped one on the tests' tiny capture,
+    # choices on every benchmark capture in 25-37 % less time on the heads, but flipped one on the tests' tiny capture,
     # whose levels end after a few passes (docs/benchmarks.md), so it is not the default
     gn_choice_rel_tol: float = 0.0
 
@@ -121,8 +130,7 @@ class FitConfig:
         for known, obj, where in ((cls, d, ""), (ScheduleConfig, d.get("schedule", {}), "schedule.")):
             unknown = sorted(set(obj) - {f.name for f in fields(known)}) if isinstance(obj, dict) else []
             if unknown:
-                raise ValueError(f"unknown key {where}{unknown[0]} (this polarface does not have that option; "
-                                 "was the file written by a newer version?)")
+                raise UnknownConfigKey(where + unknown[0])
         sched = ScheduleConfig(**{k: tuple(v) if k == "levels" else v for k, v in d.pop("schedule").items()})
         d["lobe_exponents"] = tuple(d["lobe_exponents"])
         if "evidence_prior_choices" in d:

@@ -4,10 +4,9 @@ or holds a key or value this version cannot take, is one InputError naming the f
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
-from polarface.config import FitConfig
+from polarface.config import FitConfig, UnknownConfigKey
 from polarface.errors import InputError
 
 EXPECTED = "a config.json written by polarface reconstruct"
@@ -24,6 +23,7 @@ def read_config(path: str | Path) -> FitConfig:
         return FitConfig.from_json(d)
     except KeyError as e:
         raise InputError(path, "missing", key=str(e.args[0]), expected=EXPECTED) from None
+    except UnknownConfigKey as e:
+        raise InputError(path, str(e), key=e.key, expected=EXPECTED) from None
     except (TypeError, ValueError, AttributeError) as e:
-        m = re.match(r"unknown key (\S+)", str(e))
-        raise InputError(path, str(e), key=m.group(1) if m else None, expected=EXPECTED) from None
+        raise InputError(path, str(e), expected=EXPECTED) from None

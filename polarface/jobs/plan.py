@@ -154,10 +154,8 @@ def choosing_share(cfg: FitConfig, frames: int) -> float:
     """--evidence-prior auto: the passes a level spends choosing, as a share of its own fit's — one fit per
     candidate on the training frames' share of the records (`optim.prior_choice`); 0 where nothing is chosen.
     (Each choice also takes one pass over all the records, which the estimate adds.)"""
-    if cfg.solver != "gn" or not cfg.evidence_prior_choices or split_frames(frames) is None:
-        return 0.0
-    train, _ = split_frames(frames)
-    return len(set(cfg.evidence_prior_choices)) * len(train) / frames
+    split = split_frames(frames) if cfg.solver == "gn" and cfg.evidence_prior_choices else None
+    return 0.0 if split is None else len(set(cfg.evidence_prior_choices)) * len(split[0]) / frames
 
 
 def steps_for(capture: Capture, cfg: FitConfig, surveys: dict[int, FrameSurvey]) -> tuple[cost_model.StepWork, ...]:
@@ -174,10 +172,9 @@ def steps_for(capture: Capture, cfg: FitConfig, surveys: dict[int, FrameSurvey])
             n = len(kept)
             if cfg.solver == "gn":  # an iteration is a full pass; at least 3 (two accepted steps in a row)
                 lo, hi = min(3, sched.gn_iterations), sched.gn_iterations
-                extra = choosing_share(cfg, n)
-                levels.append(cost_model.LevelWork(r, sum(kept), n, sum(kept), lo + math.ceil(extra * lo) + 1,
-                                                   hi + math.ceil(extra * hi) + 1, "gn") if extra else
-                              cost_model.LevelWork(r, sum(kept), n, sum(kept), lo, hi, "gn"))
+                share = choosing_share(cfg, n)  # + the choosing's fits and its one pass over all records
+                lo, hi = (lo + math.ceil(share * lo) + 1, hi + math.ceil(share * hi) + 1) if share else (lo, hi)
+                levels.append(cost_model.LevelWork(r, sum(kept), n, sum(kept), lo, hi, "gn"))
                 continue
             batch = sum(kept) / n * min(sched.batch_frames, n) if n else 0.0
             levels.append(cost_model.LevelWork(r, sum(kept), n, batch, it_min, sched.max_iterations))

@@ -596,8 +596,8 @@ def choose_prior(variables: FitVariables, layout: Layout, phase: Phase, data: Le
     """The evidence prior of a level with its weight chosen among `cfg.evidence_prior_choices`
     by held-out frames (`polarface.optim.prior_choice`). Leaves the variables where the level started,
     to be fitted on all its frames with the chosen weight (continuing from a candidate's answer, fitted
-    on the training frames, ends within the stopping rule's tolerance of that answer: measured, α stays
-    0.03 off where a fresh fit's is not; docs/benchmarks.md). τ per unit
+    on the training frames, ends within the stopping rule's tolerance of that answer: measured on the
+    noise-free head, α 0.45 against a fresh fit's 0.43; docs/benchmarks.md). τ per unit
     weight is taken at the level's start over all its records, and scaled by the training frames' share of
     the records while choosing, so each texel's prior-to-data balance is the one the final fit has."""
     scale = Prior.views_scale(cfg, data.views)
