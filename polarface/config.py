@@ -54,13 +54,16 @@ class FitConfig:
     # solver gn: weight of the evidence prior (polarface.optim.gauss_newton.Prior), relative to the median
     # texel's curvature; 0 fits the paper's loss alone
     evidence_prior: float = 0.01
+    # solver gn: the normal map's weight where it differs (`--evidence-prior W/Wn`); None: evidence_prior
+    evidence_prior_normal: float | None = None
     # solver gn: a texel seen by V < this many of a level's frames has its evidence prior × this / max(V, 1)
     # (polarface.optim.gauss_newton.Prior.views_scale): one or two looks fit those frames' noise. 0: off
     evidence_prior_views: float = 0.0
-    # solver gn: candidate weights of the evidence prior; where given, every level chooses among them by
-    # held-out frames (polarface.optim.prior_choice; `--evidence-prior auto`) and `evidence_prior` is unused.
+    # solver gn: candidate weights of the evidence prior, each one number (every map) or a pair (the albedo,
+    # ambient and gain maps', the normal map's); where given, every level chooses among them by held-out frames
+    # (polarface.optim.prior_choice; `--evidence-prior auto`) and `evidence_prior[_normal]` are unused.
     # Empty: `evidence_prior` everywhere
-    evidence_prior_choices: tuple[float, ...] = ()
+    evidence_prior_choices: tuple[float | tuple[float, float], ...] = ()
     backend: str = "reference"  # batch loss: "reference" (render + autograd) or "fast" (fused numba kernel, CPU)
     gbuffer_cache_mb: float = 2048.0  # keep a level's records decoded (~113 B each) when they fit in this
     # Memory (docs/reconstruction.md, "Memory budget"): the peak the plan must fit in, MB (0: the free
@@ -134,7 +137,7 @@ class FitConfig:
         sched = ScheduleConfig(**{k: tuple(v) if k == "levels" else v for k, v in d.pop("schedule").items()})
         d["lobe_exponents"] = tuple(d["lobe_exponents"])
         if "evidence_prior_choices" in d:
-            d["evidence_prior_choices"] = tuple(d["evidence_prior_choices"])
+            d["evidence_prior_choices"] = tuple(tuple(c) if isinstance(c, list) else c for c in d["evidence_prior_choices"])
         return cls(schedule=sched, **d)
 
     def dumps(self) -> str:

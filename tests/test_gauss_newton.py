@@ -187,7 +187,7 @@ def test_damped_step_lowers_the_loss(step):
 @pytest.mark.slow
 @pytest.mark.parametrize("backend,prior_views,choices,stop_in", [
     ("reference", 0.0, (), "second"), ("fast", 0.0, (), "second"), ("fast", 8.0, (), "second"),
-    ("fast", 0.0, (0.01, 0.3), "choosing"), ("fast", 0.0, (0.01, 0.3), "after choosing")])
+    ("fast", 0.0, (0.01, 0.3), "choosing"), ("fast", 0.0, (0.01, (0.01, 0.3)), "after choosing")])
 def test_gn_run_resumes_exactly_from_a_mid_level_checkpoint(synthetic_tiny_capture, tmp_path, backend, prior_views,
                                                             choices, stop_in):
     """--solver gn on the tiny capture, with the autograd sums and with the fused kernels (and with the
@@ -255,13 +255,42 @@ def test_convergence_rule():
     assert not gn.converged_gn(gain_5e3, coarse) and not gn.converged_gn(gain_5e3, cfg, first)
 
 
-@pytest.mark.parametrize("bad", ["-0.1", "nan", "inf", "much", "0.1,x", ",", "0.1,-1", "automatic"])
+@pytest.mark.parametrize("bad", ["-0.1", "nan", "inf", "much", "0.1,x", ",", "0.1,-1", "automatic", "0.1/", "/0.1",
+                                 "0.1/x", "0.1/0.2/0.3", "-1/0.1", "0.1/inf", "0.1/nan"])
 def test_evidence_prior_must_be_a_finite_nonnegative_number(bad, capsys):  # or auto, or a list of them
     from polarface.cli import main
 
     with pytest.raises(SystemExit) as e:
         main(["reconstruct", "cap", "--out", "run", "--solver", "gn", "--evidence-prior", bad])
     assert e.value.code == 2 and "--evidence-prior" in capsys.readouterr().err
+
+
+def test_the_normal_map_can_have_its_own_prior_weight():
+    """`--evidence-prior W/Wn`: τ is W × the median seen texel's curvature on the albedo and ambient channels,
+    Wn × it on the normal map's; a normal map pinned by a large Wn takes (almost) no step, and the other
+    maps take the step of the system with the normals held (`normal_free` False everywhere), within 2 %."""
+    cfg, phase, v, gb, light, res = _problem("diffuse", seed=3)
+    layout = gn.Layout(phase.trainable)
+    cover = torch.ones(res, res, dtype=torch.bool)
+    eq0 = gn.normal_equations(v, phase, lambda: [gb], light, cfg, res, irls_floor=None)
+    med = eq0.tex[:, layout.diag].median(dim=0).values
+    n = layout.map_slices["normal"]
+    prior = gn.Prior.at_start(eq0, layout, v, (0.01, 0.5), cover)
+    expected = 0.01 * med
+    expected[n] = 0.5 * med[n]
+    torch.testing.assert_close(prior.tau, expected.to(prior.tau.dtype))
+    torch.testing.assert_close(gn.Prior.at_start(eq0, layout, v, 0.01, cover).tau, (0.01 * med).to(prior.tau.dtype))
+    steps = {}
+    for w, held in (((0.01, 0.01), False), ((0.01, 1e4), False), ((0.01, 0.01), True)):
+        eq = gn.normal_equations(v, phase, lambda: [gb], light, cfg, res, irls_floor=None)
+        gn.Prior.at_start(eq, layout, v, w, cover).add(eq.tex, layout, v)
+        free = torch.zeros(res, res, dtype=torch.bool) if held else None
+        steps[w, held] = gn.solve_step(eq, layout, 1e-3, cover, normal_free=free)[0]
+    free, pinned, held = steps[(0.01, 0.01), False], steps[(0.01, 1e4), False], steps[(0.01, 0.01), True]
+    assert float(pinned[n].abs().max()) < 1e-3 * float(free[n].abs().max())
+    others = [sl for k, sl in layout.map_slices.items() if k != "normal"]
+    for sl in others:
+        torch.testing.assert_close(pinned[sl], held[sl], rtol=0.02, atol=0.02 * float(held[sl].abs().max()))
 
 
 def test_prior_scale_follows_each_texels_views():

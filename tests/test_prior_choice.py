@@ -46,11 +46,28 @@ def test_frame_chunks_hold_exactly_those_frames_records_in_bounded_pieces():
 
 def test_the_choice_round_trips_through_json():
     c = pc.PriorChoice(0.1, {"0.1": 0.5, "0.01": 0.6}, 3, 40)
+    assert c.normal_weight == 0.1 and c.key == "0.1"
     assert pc.PriorChoice.from_json(json.loads(json.dumps(c.to_json()))) == c
+    c = pc.PriorChoice(0.01, {"0.1": 0.5, "0.01/0.1": 0.4}, 3, 40, normal_weight=0.1)
+    assert c.key == "0.01/0.1" and pc.PriorChoice.from_json(json.loads(json.dumps(c.to_json()))) == c
+    old = {"weight": 0.1, "held_out_loss": {"0.1": 0.5}, "held_frames": 1, "passes": 9}  # before the normal's own weight
+    assert pc.PriorChoice.from_json(old).normal_weight == 0.1
+
+
+def test_a_candidate_is_one_weight_or_the_maps_and_the_normals():
+    assert pc.as_weights(0.1) == (0.1, 0.1) and pc.as_weights((0.01, 0.1)) == (0.01, 0.1)
+    assert pc.weight_key(0.1) == "0.1" and pc.weight_key((0.01, 0.1)) == "0.01/0.1" and pc.weight_key((1, 1)) == "1"
+    assert pc.parse_weights("0.01/0.1") == (0.01, 0.1) and pc.parse_weights("0.1/0.1") == 0.1
+    # auto: a path from weak to strong, the normal map's weight raised first
+    assert [pc.as_weights(c) for c in pc.AUTO_CHOICES] == [(0.01, 0.01), (0.01, 0.1), (0.1, 0.1)]
+    for bad in ("0.1/", "a", "0.1/0.2/0.3", "-1", "1/-1"):
+        with pytest.raises(ValueError):
+            pc.parse_weights(bad)
 
 
 @pytest.mark.parametrize("text, expected", [("auto", pc.AUTO_CHOICES), ("0.05", (0.05,)), ("0.01,0.3", (0.01, 0.3)),
-                                            ("0.01, 0.1 ,1", (0.01, 0.1, 1.0))])
+                                            ("0.01, 0.1 ,1", (0.01, 0.1, 1.0)), ("0.01/0.1", ((0.01, 0.1),)),
+                                            ("0.01,0.01/0.1, 0.1", (0.01, (0.01, 0.1), 0.1))])
 def test_evidence_prior_takes_a_weight_auto_or_a_list(text, expected):
     from polarface.commands.reconstruct import prior_weights
 
@@ -63,6 +80,14 @@ def test_old_config_json_without_the_choices_reads():
     assert FitConfig.from_json(d).evidence_prior_choices == ()
     d["evidence_prior_choices"] = [0.01, 0.1]
     assert FitConfig.from_json(d).evidence_prior_choices == (0.01, 0.1)
+    del d["evidence_prior_normal"]
+    assert FitConfig.from_json(d).evidence_prior_normal is None
+
+
+def test_config_json_keeps_the_normal_maps_weight_and_pairs_of_candidates():
+    cfg = make_config("smoke", solver="gn", evidence_prior_normal=0.1, evidence_prior_choices=pc.AUTO_CHOICES)
+    back = FitConfig.from_json(json.loads(cfg.dumps()))
+    assert back == cfg and back.evidence_prior_choices == (0.01, (0.01, 0.1), 0.1)
 
 
 @pytest.mark.slow

@@ -25,13 +25,14 @@ OLD = {"phases": [{"name": "diffuse", "frames": 32, "records": 381432, "record_b
 CHOICE = {"weight": 0.1, "held_out_loss": {"0.1": 0.0123, "0.01": 0.0125}, "held_frames": 4, "passes": 21}
 
 
-def test_a_levels_evidence_prior_choice_reads_and_writes_back_unchanged(tmp_path):
+@pytest.mark.parametrize("choice", [CHOICE, {**CHOICE, "normal_weight": 0.1}])  # before / since the normal's own
+def test_a_levels_evidence_prior_choice_reads_and_writes_back_unchanged(tmp_path, choice):
     d = copy.deepcopy(OLD)
-    d["phases"][0]["levels"][0]["evidence_prior"] = CHOICE
+    d["phases"][0]["levels"][0]["evidence_prior"] = choice
     path = tmp_path / "metrics.json"
     path.write_text(json.dumps(d))
     m = RunMetrics.read(path)
-    assert m.steps[0].levels[0].evidence_prior == CHOICE
+    assert m.steps[0].levels[0].evidence_prior == choice
     assert m.to_json() == d
 
 

@@ -85,10 +85,16 @@ PRIOR_BASES = {"gn": ({"solver": "gn"}, "--solver gn"),
 PRIOR_WEIGHTS = {"_fast": ({}, ""), **{f"_ep{w:g}": ({"evidence_prior": w}, f" --evidence-prior {w:g}") for w in (0.03, 0.1, 0.2, 1.0)},
                  **{f"_pv{v}": ({"evidence_prior_views": float(v)}, f" --evidence-prior-views {v}") for v in (10, 30)},
                  "_ep0.1_lp3": ({"evidence_prior": 0.1, "normal_lowpass": 3.0}, " --evidence-prior 0.1 --normal-lowpass 3"),
+                 # the normal map's prior at 0.1, the other maps' at 0.01 (--evidence-prior 0.01/0.1)
+                 "_epn0.1": ({"evidence_prior_normal": 0.1}, " --evidence-prior 0.01/0.1"),
                  "_auto": ({"evidence_prior_choices": AUTO_CHOICES}, " --evidence-prior auto"),
+                 # auto before the normal map's own weight: two candidates, every map alike
+                 "_auto2": ({"evidence_prior_choices": (0.01, 0.1)}, " --evidence-prior 0.01,0.1"),
                  # the candidates' fits at a looser tolerance (ScheduleConfig.gn_choice_rel_tol; no CLI option)
                  "_auto_loose": ({"evidence_prior_choices": AUTO_CHOICES, "gn_choice_rel_tol": 1e-2},
-                                 " --evidence-prior auto, choosing at gn_choice_rel_tol 1e-2")}
+                                 " --evidence-prior auto, choosing at gn_choice_rel_tol 1e-2"),
+                 "_auto2_loose": ({"evidence_prior_choices": (0.01, 0.1), "gn_choice_rel_tol": 1e-2},
+                                  " --evidence-prior 0.01,0.1, choosing at gn_choice_rel_tol 1e-2")}
 PRIOR_METHODS = {f"{b}{w}": ({**bo, **wo, "backend": "fast"}, f"reconstruct {bd}{wd} --backend fast")
                  for b, (bo, bd) in PRIOR_BASES.items() for w, (wo, wd) in PRIOR_WEIGHTS.items()}
 PRIOR_METHODS["gn_holdall"] = ({"solver": "gn", "normal_min_views": 1000, "backend": "fast"},

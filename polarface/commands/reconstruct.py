@@ -20,7 +20,7 @@ from polarface.commands.options import (
     workers_arg,
 )
 from polarface.config import ABLATIONS, PRESETS
-from polarface.optim.prior_choice import AUTO_CHOICES
+from polarface.optim.prior_choice import AUTO_CHOICES, as_weights, parse_weights, weight_key
 
 EXAMPLE = "polarface reconstruct my_capture --out my_run"
 
@@ -38,16 +38,21 @@ def _saved_choices(a) -> tuple[str, object]:
     return preset, res
 
 
-def prior_weights(text: str) -> tuple[float, ...]:
-    """--evidence-prior: one weight, `auto` or a comma-separated list of weights to choose among."""
+def prior_weights(text: str) -> tuple:
+    """--evidence-prior: one candidate, `auto` or a comma-separated list of candidates to choose among; a candidate
+    is W (every map) or W/Wn (the normal map's Wn, the other maps' W)."""
     import argparse
 
     if text.strip() == "auto":
         return AUTO_CHOICES
     parts = [t for t in text.split(",") if t.strip()]
-    if not parts:
-        raise argparse.ArgumentTypeError(f"expected a number, 'auto' or numbers separated by commas, got {text!r}")
-    return tuple(nonnegative_float(t.strip()) for t in parts)
+    try:
+        if not parts:
+            raise ValueError("empty")
+        return tuple(parse_weights(t) for t in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected W, W/Wn (weights >= 0), 'auto' or such candidates separated by "
+                                         f"commas, got {text!r}") from None
 
 
 def run(a) -> None:
@@ -61,7 +66,9 @@ def run(a) -> None:
     overrides = {"seed": a.seed, "backend": a.backend, "fit_exposure": a.fit_exposure, "solver": a.solver}
     if a.evidence_prior is not None:
         if len(a.evidence_prior) == 1:
-            overrides["evidence_prior"] = a.evidence_prior[0]
+            w, wn = as_weights(a.evidence_prior[0])
+            overrides["evidence_prior"] = w
+            overrides["evidence_prior_normal"] = None if wn == w else wn
         else:
             overrides["evidence_prior_choices"] = a.evidence_prior
     if a.fit_diffuse_falloff:
@@ -181,10 +188,11 @@ def add_parser(subparsers) -> None:
     s.add_argument("--solver", choices=("adam", "gn"), default="adam",
                    help="adam: the paper's Adam on 4-frame batches; gn: damped Gauss-Newton on full passes over each "
                         "level's records with an evidence prior (docs/reconstruction.md, \"Solvers\") (default: adam)")
-    s.add_argument("--evidence-prior", type=prior_weights, default=None, metavar="W|auto|W1,W2,...",
+    s.add_argument("--evidence-prior", type=prior_weights, default=None, metavar="W|W/Wn|auto|W1,W2/Wn2,...",
                    help="--solver gn: weight of the prior that holds thinly seen texels near the coarser level's "
-                        "value, relative to the median texel's curvature; 0 fits the paper's loss alone. auto (= "
-                        f"{','.join(f'{w:g}' for w in AUTO_CHOICES)}) or a list: every level chooses among these weights by "
+                        "value, relative to the median texel's curvature; 0 fits the paper's loss alone; W/Wn: the "
+                        "normal map's Wn, the other maps' W. auto (= "
+                        f"{','.join(weight_key(w) for w in AUTO_CHOICES)}) or a list: every level chooses among these by "
                         "how well its maps predict held-out frames (one in 5; docs/reconstruction.md, \"Solvers\") "
                         "(default: 0.01)")
     s.add_argument("--evidence-prior-views", type=nonnegative_float, default=None, metavar="V",

@@ -68,8 +68,10 @@ def _prior_choice(r: JsonReader) -> dict | None:
     losses = c.sub("held_out_loss")
     for k in losses.d:
         losses.get(k, FLOAT)
-    return {"weight": c.get("weight", FLOAT), "held_out_loss": dict(losses.d),
-            "held_frames": c.get("held_frames", INT), "passes": c.get("passes", INT)}
+    out = {"weight": c.get("weight", FLOAT)}
+    if c.get("normal_weight", FLOAT, optional=True) is not None:  # written since the normal map has its own weight
+        out["normal_weight"] = c.d["normal_weight"]
+    return out | {"held_out_loss": dict(losses.d), "held_frames": c.get("held_frames", INT), "passes": c.get("passes", INT)}
 
 
 @dataclass

@@ -22,7 +22,7 @@ from polarface.geometry.survey import FrameSurvey, survey_frames
 from polarface.jobs import cost_model
 from polarface.jobs.reconstruct import train_frames
 from polarface.optim.phases import phases_for
-from polarface.optim.prior_choice import split_frames
+from polarface.optim.prior_choice import as_weights, split_frames, weight_key
 from polarface.optim.uncertainty import wanted as uncertainty_wanted
 from polarface.optim.weights import usable_at_level
 
@@ -155,7 +155,7 @@ def choosing_share(cfg: FitConfig, frames: int) -> float:
     candidate on the training frames' share of the records (`optim.prior_choice`); 0 where nothing is chosen.
     (Each choice also takes one pass over all the records, which the estimate adds.)"""
     split = split_frames(frames) if cfg.solver == "gn" and cfg.evidence_prior_choices else None
-    return 0.0 if split is None else len(set(cfg.evidence_prior_choices)) * len(split[0]) / frames
+    return 0.0 if split is None else len({as_weights(c) for c in cfg.evidence_prior_choices}) * len(split[0]) / frames
 
 
 def steps_for(capture: Capture, cfg: FitConfig, surveys: dict[int, FrameSurvey]) -> tuple[cost_model.StepWork, ...]:
@@ -324,7 +324,7 @@ def _its(cfg: FitConfig) -> str:
     s = cfg.schedule
     if cfg.solver == "gn":
         choose = (f"; --evidence-prior auto: each level first fits once per candidate weight "
-                  f"({', '.join(f'{w:g}' for w in cfg.evidence_prior_choices)}) on 4/5 of its frames"
+                  f"({', '.join(weight_key(w) for w in cfg.evidence_prior_choices)}) on 4/5 of its frames"
                   if cfg.evidence_prior_choices else "")
         return (f"solver gn: 3-{s.gn_iterations} full passes a level (a level stops when an undamped step gains "
                 f"less than {s.gn_rel_tol:g} of its loss){choose}")

@@ -28,6 +28,7 @@ from polarface.optim.fit import FitInterrupted, LevelState, fit_level, level_dat
 from polarface.optim.gauss_newton import fit_level_gn
 from polarface.optim.params import FitVariables
 from polarface.optim.phases import phases_for
+from polarface.optim.prior_choice import weight_key
 from polarface.optim.uncertainty import merge as merge_uncertainty
 from polarface.optim.uncertainty import texel_uncertainty
 from polarface.optim.uncertainty import wanted as uncertainty_wanted
@@ -279,8 +280,8 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
                          result.records, result.seconds)
                 if result.evidence_prior is not None:
                     ch = result.evidence_prior
-                    log.info("%s level %d: evidence prior %g chosen by %d held-out frames (held-out loss %s; %d passes)",
-                             phase.name, res, ch["weight"], ch["held_frames"],
+                    log.info("%s level %d: evidence prior %s chosen by %d held-out frames (held-out loss %s; %d passes)",
+                             phase.name, res, weight_key((ch["weight"], ch.get("normal_weight", ch["weight"]))), ch["held_frames"],
                              ", ".join(f"{k}: {v:.6f}" for k, v in ch["held_out_loss"].items()) or "none held out",
                              ch["passes"])
                 lstate = LevelState()

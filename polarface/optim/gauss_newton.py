@@ -42,7 +42,7 @@ from polarface.optim.losses import l1_toward_zero, total_variation
 from polarface.optim.lowpass import NormalLowpass
 from polarface.optim.params import FitVariables
 from polarface.optim.phases import Phase
-from polarface.optim.prior_choice import PriorChoice, frame_chunks, record_count, split_frames, weight_key
+from polarface.optim.prior_choice import PriorChoice, Weights, as_weights, frame_chunks, record_count, split_frames, weight_key
 from polarface.optim.weights import observation_weight
 from polarface.progress import progress as progress_bar
 from polarface.render.renderer import Lighting, sample_textures, shade
@@ -158,7 +158,8 @@ class Prior:
     coarser level's answer, upsampled; flat normals at the first), τ_p = `evidence_prior` × the median
     over seen texels of H_k,pp at the level's start. A texel with much evidence barely feels it; one whose
     records fix some direction poorly (seen once, grazing, at a chart border) stays near its neighbourhood's
-    coarse value instead of taking whatever value those few records allow. With `evidence_prior_views` = V0
+    coarse value instead of taking whatever value those few records allow. The normal map may have its own
+    weight (`evidence_prior_normal`, a `W/Wn` candidate of `--evidence-prior`). With `evidence_prior_views` = V0
     a texel's τ is also multiplied by `scale` = max(1, V0 / max(V, 1)), V the frames that see it
     (`views_scale`)."""
 
@@ -180,13 +181,28 @@ class Prior:
             raise ValueError("evidence_prior_views needs the level's views: level_data(..., count_views=True)")
         return (v0 / views.clamp_min(1).to(torch.float64)).clamp_min(1.0)
 
+    @staticmethod
+    def channel_weights(layout: Layout, weights: float | Weights) -> torch.Tensor:
+        """(P,) float64: each map channel's weight — the normal map's its own, the other maps' the first."""
+        a, n = as_weights(weights)
+        w = torch.full((layout.P,), a, dtype=torch.float64)
+        if "normal" in layout.map_slices:
+            w[layout.map_slices["normal"]] = n
+        return w
+
     @classmethod
-    def at_start(cls, eq: "NormalEquations", layout: Layout, variables: FitVariables, weight: float,
+    def at_start(cls, eq: "NormalEquations", layout: Layout, variables: FitVariables, weights: float | Weights,
                  cover: torch.Tensor, scale: torch.Tensor | None = None) -> "Prior":
         seen = cover.reshape(-1) > 0
         diag = eq.tex[:, layout.diag][seen]
-        tau = weight * (diag.median(dim=0).values if len(diag) else torch.zeros(layout.P, dtype=eq.tex.dtype))
+        med = diag.median(dim=0).values if len(diag) else torch.zeros(layout.P, dtype=eq.tex.dtype)
+        tau = cls.channel_weights(layout, weights).to(med.device, med.dtype) * med
         return cls(tau.to(eq.tex.dtype), {k: variables.tensors[k].detach().clone() for k in layout.maps}, scale)
+
+    def weighted(self, layout: Layout, weights: float | Weights, share: float = 1.0) -> "Prior":
+        """This prior (taken at weight 1) at `weights`, × `share`."""
+        w = self.channel_weights(layout, weights).to(self.tau.device, self.tau.dtype) * share
+        return Prior(self.tau * w, self.center, None if isinstance(self.scale, float) else self.scale)
 
     def add(self, acc: torch.Tensor, layout: Layout, variables: FitVariables) -> float:
         """Add the prior's gradient and curvature to the per-texel sums; returns its value."""
@@ -606,10 +622,12 @@ def choose_prior(variables: FitVariables, layout: Layout, phase: Phase, data: Le
     unit = Prior.at_start(first, layout, variables, 1.0, cover, scale)  # centre: the level's starting maps
     start = _snapshot(variables, layout)
     del first
-    candidates = sorted(set(float(w) for w in cfg.evidence_prior_choices), reverse=True)  # ties: the strongest
+    # ties: the strongest (the path weak -> strong, all maps' weight first, then the normal map's)
+    candidates = sorted(set(as_weights(w) for w in cfg.evidence_prior_choices), reverse=True)
     split = split_frames(len(data.frame_ids))
     if split is None:
-        return Prior(unit.tau * candidates[0], unit.center, scale), PriorChoice(candidates[0], passes=1)
+        a, n = candidates[0]
+        return unit.weighted(layout, candidates[0]), PriorChoice(a, passes=1, normal_weight=n)
     train, held = split
     share = record_count(data, train) / max(len(data.records), 1)
     tol = cfg.schedule.gn_choice_rel_tol
@@ -620,7 +638,7 @@ def choose_prior(variables: FitVariables, layout: Layout, phase: Phase, data: Le
         _restore(variables, start)
         passes += _fit_to_convergence(variables, layout, phase,
                                       lambda: frame_chunks(data, train, mesh, frames, CHUNK_RECORDS), light_rgb,
-                                      cfg, resolution, Prior(unit.tau * (w * share), unit.center, scale), cover,
+                                      cfg, resolution, unit.weighted(layout, w, share), cover,
                                       free, fused, lowpass, stop_check, rule)
         loss = data_loss(variables, phase, lambda: frame_chunks(data, held, mesh, frames, CHUNK_RECORDS),
                          light_rgb, cfg, resolution)
@@ -628,7 +646,13 @@ def choose_prior(variables: FitVariables, layout: Layout, phase: Phase, data: Le
         if loss < chosen_loss:
             chosen, chosen_loss = w, loss
     _restore(variables, start)
-    return Prior(unit.tau * chosen, unit.center, scale), PriorChoice(chosen, losses, len(held), passes)
+    return unit.weighted(layout, chosen), PriorChoice(chosen[0], losses, len(held), passes, chosen[1])
+
+
+def fixed_weights(cfg: FitConfig) -> Weights:
+    """The evidence prior's weights without a choice: (`evidence_prior`, `evidence_prior_normal` or the same)."""
+    n = cfg.evidence_prior if cfg.evidence_prior_normal is None else cfg.evidence_prior_normal
+    return float(cfg.evidence_prior), float(n)
 
 
 STALL_WINDOW = 4  # ... or the last STALL_WINDOW iterations together gained less than 2 gn_rel_tol
@@ -697,8 +721,8 @@ def fit_level_gn(variables: FitVariables, phase: Phase, data: LevelData, mesh: M
         floor = IRLS_FLOOR * eq.mean_abs
     while not done and state.iteration < sched.gn_iterations:
         trial = normal_equations(variables, phase, chunks, light_rgb, cfg, resolution, floor, prior)
-        if eq is None and prior is None and cfg.evidence_prior > 0:  # the level's first pass: θ = c, value 0
-            prior = Prior.at_start(trial, layout, variables, cfg.evidence_prior, cover, Prior.views_scale(cfg, data.views))
+        if eq is None and prior is None and max(fixed_weights(cfg)) > 0:  # the level's first pass: θ = c, value 0
+            prior = Prior.at_start(trial, layout, variables, fixed_weights(cfg), cover, Prior.views_scale(cfg, data.views))
             prior.add(trial.tex, layout, variables)
         if lowpass is not None:  # after the prior's τ, which is the data's curvature alone
             trial.loss += lowpass.add(trial.tex, layout, variables)
