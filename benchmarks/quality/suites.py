@@ -85,8 +85,12 @@ PRIOR_BASES = {"gn": ({"solver": "gn"}, "--solver gn"),
 PRIOR_WEIGHTS = {"_fast": ({}, ""), **{f"_ep{w:g}": ({"evidence_prior": w}, f" --evidence-prior {w:g}") for w in (0.03, 0.1, 0.2, 1.0)},
                  **{f"_pv{v}": ({"evidence_prior_views": float(v)}, f" --evidence-prior-views {v}") for v in (10, 30)},
                  "_ep0.1_lp3": ({"evidence_prior": 0.1, "normal_lowpass": 3.0}, " --evidence-prior 0.1 --normal-lowpass 3"),
-                 # the normal map's prior at 0.1, the other maps' at 0.01 (--evidence-prior 0.01/0.1)
+                 # the normal map's prior at 0.1, the other maps' at 0.01 (--evidence-prior 0.01/0.1), and the reverse
                  "_epn0.1": ({"evidence_prior_normal": 0.1}, " --evidence-prior 0.01/0.1"),
+                 "_ep0.1n0.01": ({"evidence_prior": 0.1, "evidence_prior_normal": 0.01}, " --evidence-prior 0.1/0.01"),
+                 # other fixed lobe exponents than the paper's (12, 48): whether fitting them would pay (config.json only)
+                 **{f"_ep0.1_lobe{p}": ({"evidence_prior": 0.1, "lobe_exponents": (float(p), 4.0 * p)},
+                                        f" --evidence-prior 0.1, lobe exponents ({p}, {4 * p}) in config.json") for p in (8, 20)},
                  "_auto": ({"evidence_prior_choices": AUTO_CHOICES}, " --evidence-prior auto"),
                  # auto before the normal map's own weight: two candidates, every map alike
                  "_auto2": ({"evidence_prior_choices": (0.01, 0.1)}, " --evidence-prior 0.01,0.1"),
@@ -97,6 +101,11 @@ PRIOR_WEIGHTS = {"_fast": ({}, ""), **{f"_ep{w:g}": ({"evidence_prior": w}, f" -
                                   " --evidence-prior 0.01,0.1, choosing at gn_choice_rel_tol 1e-2")}
 PRIOR_METHODS = {f"{b}{w}": ({**bo, **wo, "backend": "fast"}, f"reconstruct {bd}{wd} --backend fast")
                  for b, (bo, bd) in PRIOR_BASES.items() for w, (wo, wd) in PRIOR_WEIGHTS.items()}
+# --solver gn run far past its stopping rule (issue 10: is gn's normal map on the synthetic capture a matter of stopping?)
+PRIOR_METHODS["gn_tight"] = ({"solver": "gn", "backend": "fast", "gn_rel_tol": 1e-5, "gn_iterations": 200},
+                             "reconstruct --solver gn --backend fast, gn_rel_tol 1e-5 and up to 200 passes a level")
+PRIOR_METHODS["gn_tight_ep0.001"] = ({**PRIOR_METHODS["gn_tight"][0], "evidence_prior": 0.001},
+                                     PRIOR_METHODS["gn_tight"][1] + ", --evidence-prior 0.001")
 PRIOR_METHODS["gn_holdall"] = ({"solver": "gn", "normal_min_views": 1000, "backend": "fast"},
                                "reconstruct --solver gn --normal-min-views 1000 --backend fast (every normal held: the mesh's)")
 OPTIONS |= {m: o for m, (o, _) in PRIOR_METHODS.items()}

@@ -343,9 +343,11 @@ def views_summary(views: torch.Tensor | None, normal_min_views: int = 0) -> View
                         else None)
 
 
-# measured on the very short benchmark capture (docs/benchmarks.md, "The evidence prior's weight")
-FEW_VIEWS_PRIOR_HINT = ("; with noisy frames (8-bit, a phone's), --solver gn --evidence-prior-views 30 also keeps the "
-                        "albedo and gain of texels seen once or twice near their neighbourhood's")
+# measured on the benchmark's few-view head captures, noisy and noise-free (docs/benchmarks.md, "The normal map's
+# own weight"): every map at or above the delighting baselines and the flat normal map
+FEW_VIEWS_PRIOR_HINT = ("; for captures this short, --solver gn --fit-diffuse-falloff --normal-min-views 3 "
+                        "--evidence-prior auto chooses, level by level, how strongly texels seen once or twice are "
+                        "held near their neighbourhood's")
 
 
 def views_warning(steps: list[StepMetrics]) -> str | None:
