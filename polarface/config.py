@@ -16,6 +16,27 @@ class UnknownConfigKey(ValueError):
         self.key = key
 
 
+class BadConfigValue(ValueError):
+    """`FitConfig.from_json` met a value of the wrong kind under a key it checks."""
+
+    def __init__(self, key: str, expected: str, got):
+        super().__init__(f"got {got!r}")
+        self.key, self.expected = key, expected
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _prior_candidate(c):
+    """One entry of config.json's evidence_prior_choices: a number, or [W, Wn] (read as a tuple)."""
+    if _is_number(c):
+        return c
+    if isinstance(c, list) and len(c) == 2 and all(_is_number(x) for x in c):
+        return tuple(c)
+    raise BadConfigValue("evidence_prior_choices", "a weight or a pair [W, Wn] of weights for each candidate", c)
+
+
 @dataclass(frozen=True)
 class ScheduleConfig:
     """Coarse-to-fine levels and the per-level stopping rule (shared by both phases)."""
@@ -137,7 +158,9 @@ class FitConfig:
         sched = ScheduleConfig(**{k: tuple(v) if k == "levels" else v for k, v in d.pop("schedule").items()})
         d["lobe_exponents"] = tuple(d["lobe_exponents"])
         if "evidence_prior_choices" in d:
-            d["evidence_prior_choices"] = tuple(tuple(c) if isinstance(c, list) else c for c in d["evidence_prior_choices"])
+            d["evidence_prior_choices"] = tuple(_prior_candidate(c) for c in d["evidence_prior_choices"])
+        if d.get("evidence_prior_normal") is not None and not _is_number(d["evidence_prior_normal"]):
+            raise BadConfigValue("evidence_prior_normal", "a weight or null", d["evidence_prior_normal"])
         return cls(schedule=sched, **d)
 
     def dumps(self) -> str:

@@ -395,6 +395,8 @@ def test_atomic_png_write_failure(tmp_path, monkeypatch):
     (lambda d: d.update(evidence_prior_mode="auto"), "evidence_prior_mode", "unknown key"),  # a newer version's
     (lambda d: d["schedule"].update(gn_step="x"), "schedule.gn_step", "unknown key"),
     (lambda d: d.pop("schedule"), "schedule", "missing"),
+    (lambda d: d.update(evidence_prior_choices=[0.01, [0.01, 0.1, 1.0]]), "evidence_prior_choices", "pair"),
+    (lambda d: d.update(evidence_prior_normal="strong"), "evidence_prior_normal", "a weight or null"),
 ])
 def test_resume_with_a_config_json_this_version_cannot_take_is_one_line(tmp_path, capsys, change, key, words):
     """--resume with auto choices reads RUN_DIR/config.json: a key it does not know (written by a newer

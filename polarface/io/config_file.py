@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from polarface.config import FitConfig, UnknownConfigKey
+from polarface.config import BadConfigValue, FitConfig, UnknownConfigKey
 from polarface.errors import InputError
 
 EXPECTED = "a config.json written by polarface reconstruct"
@@ -25,5 +25,7 @@ def read_config(path: str | Path) -> FitConfig:
         raise InputError(path, "missing", key=str(e.args[0]), expected=EXPECTED) from None
     except UnknownConfigKey as e:
         raise InputError(path, str(e), key=e.key, expected=EXPECTED) from None
+    except BadConfigValue as e:
+        raise InputError(path, str(e), key=e.key, expected=e.expected) from None
     except (TypeError, ValueError, AttributeError) as e:
         raise InputError(path, str(e), expected=EXPECTED) from None
