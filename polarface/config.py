@@ -29,10 +29,11 @@ def _is_number(v) -> bool:
 
 
 def _prior_candidate(c):
-    """One entry of config.json's evidence_prior_choices: a number, or [W, Wn] (read as a tuple)."""
+    """One entry of evidence_prior_choices: a number, or [W, Wn] (a JSON list, or a tuple from a
+    checkpoint's config), read as a tuple."""
     if _is_number(c):
         return c
-    if isinstance(c, list) and len(c) == 2 and all(_is_number(x) for x in c):
+    if isinstance(c, (list, tuple)) and len(c) == 2 and all(_is_number(x) for x in c):
         return tuple(c)
     raise BadConfigValue("evidence_prior_choices", "a weight or a pair [W, Wn] of weights for each candidate", c)
 
