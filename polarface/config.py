@@ -71,7 +71,8 @@ class FitConfig:
     device: str = "cpu"
     filtering: str = "trilinear"  # texture lookups while fitting: "trilinear" (mip-mapped) or "bilinear"
     # "adam": the paper's stochastic Adam on 4-frame batches; "gn": damped Gauss-Newton, full passes
-    # (polarface.optim.gauss_newton)
+    # (polarface.optim.gauss_newton); "auto" (`polarface reconstruct`'s default): one of them chosen after the
+    # ray cast from the capture's views per texel (polarface.optim.solver_choice), the choice in metrics.json
     solver: str = "adam"
     # solver gn: weight of the evidence prior (polarface.optim.gauss_newton.Prior), relative to the median
     # texel's curvature; 0 fits the paper's loss alone

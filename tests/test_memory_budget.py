@@ -123,9 +123,9 @@ def test_a_run_under_a_budget_writes_the_same_maps_and_says_its_peak(synthetic_t
     peak went past it."""
     cap = load_capture(synthetic_tiny_capture)
     base = ["--preset", "smoke", "--resolution", "64", "--max-iterations", "15", "--min-iterations", "15",
-            "--quiet", "--uncertainty", "off"]
+            "--quiet", "--uncertainty", "off", "--solver", "adam"]
     plan = make_plan(cap, tmp_path / "x", preset="smoke", resolution=64,
-                     overrides={"max_iterations": 15, "min_iterations": 15, "uncertainty": "off"})
+                     overrides={"max_iterations": 15, "min_iterations": 15, "uncertainty": "off", "solver": "adam"})
     budget = plan.estimate.peak_mb - 5.0  # within the cache's saving (~113 B a record of a level)
     cmd = [sys.executable, "-m", "polarface.cli", "reconstruct", str(synthetic_tiny_capture)]
     env = dict(os.environ, OMP_NUM_THREADS="1")

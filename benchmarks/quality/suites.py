@@ -108,6 +108,10 @@ PRIOR_METHODS["gn_tight_ep0.001"] = ({**PRIOR_METHODS["gn_tight"][0], "evidence_
                                      PRIOR_METHODS["gn_tight"][1] + ", --evidence-prior 0.001")
 PRIOR_METHODS["gn_holdall"] = ({"solver": "gn", "normal_min_views": 1000, "backend": "fast"},
                                "reconstruct --solver gn --normal-min-views 1000 --backend fast (every normal held: the mesh's)")
+# the CLI's default since 2026-12-21: adam, or gfv_auto's settings where the median texel is seen by fewer than 3 frames
+PRIOR_METHODS["auto"] = ({"solver": "auto"}, "reconstruct --solver auto (the CLI's default): gn --fit-diffuse-falloff "
+                         "--normal-min-views 3 --evidence-prior auto --backend fast where the median texel at the last "
+                         "level is seen by fewer than 3 frames, else adam")
 OPTIONS |= {m: o for m, (o, _) in PRIOR_METHODS.items()}
 OPTION_DESCRIPTIONS |= {m: d for m, (_, d) in PRIOR_METHODS.items()}
 VARIANTS = tuple(ABLATIONS) + tuple(DERIVED) + tuple(OPTIONS)  # full, no_attenuation, ..., joint_parallel_only, ...

@@ -37,7 +37,7 @@ def run(a) -> None:
     from polarface.failures import Failure
     from polarface.jobs.batch import BatchOptions, run_batch
 
-    overrides = {"seed": a.seed}
+    overrides = {"seed": a.seed, "solver": a.solver}
     if a.max_iterations:
         overrides["max_iterations"] = a.max_iterations
     if a.min_iterations is not None:
@@ -86,6 +86,9 @@ def add_parser(subparsers) -> None:
                    help="checkpoint within a level every MIN minutes: what a lost worker loses at most "
                         "(default: the preset's, 10)")
     s.add_argument("--seed", type=int, default=0, help="the random seed of every run (default: 0)")
+    s.add_argument("--solver", choices=("auto", "adam", "gn"), default="auto",
+                   help="as polarface reconstruct --solver; auto chooses per capture, after its ray cast, from its "
+                        "views per texel (default: auto)")
     add_device(s)
     s.add_argument("--address", default=None, metavar="auto|HOST:PORT|ray://HOST:PORT",
                    help="the Ray cluster to join (auto: the one `ray start` runs on this machine) (default: none, "

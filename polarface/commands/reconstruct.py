@@ -21,6 +21,7 @@ from polarface.commands.options import (
 )
 from polarface.config import ABLATIONS, PRESETS
 from polarface.optim.prior_choice import AUTO_CHOICES, as_weights, parse_weights, weight_key
+from polarface.optim.solver_choice import FEW_VIEWS
 
 EXAMPLE = "polarface reconstruct my_capture --out my_run"
 
@@ -185,9 +186,12 @@ def add_parser(subparsers) -> None:
                    help="batch loss: reference (PyTorch autograd, any device) or fast (a fused numba kernel with an "
                         "analytic backward, CPU; with --solver gn also its passes' sums and per-texel solves; the same "
                         "equations, docs/reconstruction.md) (default: reference)")
-    s.add_argument("--solver", choices=("adam", "gn"), default="adam",
+    s.add_argument("--solver", choices=("auto", "adam", "gn"), default="auto",
                    help="adam: the paper's Adam on 4-frame batches; gn: damped Gauss-Newton on full passes over each "
-                        "level's records with an evidence prior (docs/reconstruction.md, \"Solvers\") (default: adam)")
+                        "level's records with an evidence prior (docs/reconstruction.md, \"Solvers\"); auto: chosen "
+                        f"after the ray cast, gn with --fit-diffuse-falloff --normal-min-views 3 --evidence-prior auto "
+                        f"where the median texel is seen by fewer than {FEW_VIEWS} frames (a short capture), else adam "
+                        "(default: auto)")
     s.add_argument("--evidence-prior", type=prior_weights, default=None, metavar="W|W/Wn|auto|W1,W2/Wn2,...",
                    help="--solver gn: weight of the prior that holds thinly seen texels near the coarser level's "
                         "value, relative to the median texel's curvature; 0 fits the paper's loss alone; W/Wn: the "

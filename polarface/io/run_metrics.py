@@ -174,6 +174,9 @@ class RunMetrics:
     frame_gain: list | None = None
     records: dict = field(default_factory=dict)  # always {} (a key kept for the format)
     memory_budget_mb: float | None = None  # MB, the run's --memory-budget; None (key left out): none given
+    # --solver auto: what it chose and why (`optim.solver_choice.SolverChoice.to_json`); None (key left out): the
+    # solver was given
+    solver_choice: dict | None = None
 
     def to_json(self) -> dict:
         d: dict = {"phases": [s.to_json() for s in self.steps], "records": self.records}
@@ -189,6 +192,8 @@ class RunMetrics:
             d["frame_gain"] = self.frame_gain
         if self.memory_budget_mb is not None:
             d["memory_budget_mb"] = self.memory_budget_mb
+        if self.solver_choice is not None:
+            d["solver_choice"] = self.solver_choice
         return d
 
     @classmethod
@@ -206,7 +211,8 @@ class RunMetrics:
             evidence=EvidenceMetrics._read(r.sub("evidence")) if r.get("evidence", DICT, optional=True) is not None else None,
             warnings=warnings, frame_gain=r.get("frame_gain", LIST, optional=True),
             records=r.get("records", DICT, optional=True) or {},
-            memory_budget_mb=r.get("memory_budget_mb", FLOAT, optional=True))
+            memory_budget_mb=r.get("memory_budget_mb", FLOAT, optional=True),
+            solver_choice=r.get("solver_choice", DICT, optional=True))
 
     @classmethod
     def read(cls, path: str | Path) -> RunMetrics:

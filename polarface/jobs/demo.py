@@ -28,7 +28,7 @@ def run_demo(out: str | Path = "polarface-demo", *, preset: str = "smoke", synth
         write_synthetic_capture(capture, synth_preset, progress=progress, head=head)
     t_synth = time.perf_counter() - t0
     run = out / "run"
-    cfg = make_config(preset, device=device)
+    cfg = make_config(preset, device=device, solver="auto")  # as `polarface reconstruct` (adam on this capture)
     resume = (run / "checkpoints" / "latest.pt").is_file() and not (run / "metrics.json").is_file()
     if not (run / "metrics.json").is_file():
         reconstruct(capture, run, cfg, resume=resume, progress=progress, report=False)

@@ -22,7 +22,8 @@ from polarface.geometry.survey import FrameSurvey, survey_frames
 from polarface.jobs import cost_model
 from polarface.jobs.reconstruct import train_frames
 from polarface.optim.phases import phases_for
-from polarface.optim.prior_choice import as_weights, split_frames, weight_key
+from polarface.optim.prior_choice import AUTO_CHOICES, as_weights, split_frames, weight_key
+from polarface.optim.solver_choice import FEW_VIEWS, few_views_config, needs_views
 from polarface.optim.uncertainty import wanted as uncertainty_wanted
 from polarface.optim.weights import usable_at_level
 
@@ -231,6 +232,32 @@ def choose_resolution(capture: Capture, cfg: FitConfig, surveys: dict[int, Frame
                f"from too far for a finer texture")
 
 
+def solver_auto(capture: Capture, cfg: FitConfig, steps, surveys: dict[int, FrameSurvey], device: str,
+                limit_mb: float | None) -> tuple[FitConfig, cost_model.Estimate, tuple[str, ...], str]:
+    """--solver auto: the memory levers that fit either solver it may choose (after the ray cast,
+    `optim.solver_choice`; each lever leaves the maps as they are), adam's estimate with the larger of the
+    two peaks, and what it will choose from, with gn's time."""
+    cfg_a, est_a, said_a = fit_memory(cfg, steps, device, limit_mb)
+    if not needs_views(cfg):
+        return cfg_a, est_a, said_a, f"adam: --fit-exposure {cfg.fit_exposure} needs it"
+    g = few_views_config(cfg)
+    cfg_g, _, said_g = fit_memory(g, steps_for(capture, g, surveys), device, limit_mb)
+    cfg = replace(cfg_a, gbuffer_cache_mb=min(cfg_a.gbuffer_cache_mb, cfg_g.gbuffer_cache_mb),
+                  records_on="host" if "host" in (cfg_a.records_on, cfg_g.records_on) else cfg_a.records_on,
+                  uncertainty="off" if "off" in (cfg_a.uncertainty, cfg_g.uncertainty) else cfg_a.uncertainty)
+    est = cost(steps, cfg, device)
+    g = few_views_config(cfg)
+    est_g = cost(steps_for(capture, g, surveys), g, device)
+    why = (f"chosen after the ray cast: gn with --fit-diffuse-falloff --normal-min-views {g.normal_min_views} "
+           f"--evidence-prior {'auto' if g.evidence_prior_choices == AUTO_CHOICES else 'as given'} where the median "
+           f"texel is seen by fewer than {FEW_VIEWS} frames, else adam; the times below are adam's, gn's "
+           f"~{span(est_g.seconds_min, est_g.seconds_max)}")
+    if est_g.peak_mb > est.peak_mb:
+        why += f"; the memory is gn's (adam's ~{_mb(est.peak_mb)})"
+        est = replace(est, peak_mb=est_g.peak_mb)
+    return cfg, est, tuple(dict.fromkeys(said_a + said_g)), why
+
+
 def make_plan(capture: Capture, out: Path, *, preset: str = "auto", resolution: int | str = "auto",
               device: str = "auto", overrides: dict | None = None) -> Plan:
     """Resolve the auto choices, survey the capture, estimate the cost."""
@@ -269,7 +296,12 @@ def make_plan(capture: Capture, out: Path, *, preset: str = "auto", resolution: 
                 f"the finest level the capture supports")
     choices.append(("resolution", str(r), why))
     free = free_memory_mb(dev)
-    cfg, est, levers = fit_memory(cfg, steps, "cuda" if is_gpu else "cpu", memory_limit_mb(cfg.memory_budget_mb, free))
+    kind, limit = "cuda" if is_gpu else "cpu", memory_limit_mb(cfg.memory_budget_mb, free)
+    if cfg.solver == "auto":
+        cfg, est, levers, why = solver_auto(capture, cfg, steps, surveys, kind, limit)
+        choices.append(("solver", "auto", why))
+    else:
+        cfg, est, levers = fit_memory(cfg, steps, kind, limit)
     val = sum(1 for f in capture.frames if f.split == "val")
     return Plan(cfg, steps, est, tuple(choices), capture, Path(out), free, val, surveys, levers)
 

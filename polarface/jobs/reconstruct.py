@@ -29,6 +29,7 @@ from polarface.optim.gauss_newton import fit_level_gn
 from polarface.optim.params import FitVariables
 from polarface.optim.phases import phases_for
 from polarface.optim.prior_choice import weight_key
+from polarface.optim.solver_choice import FEW_VIEWS, SolverChoice, choose, is_few_views_config, needs_views, resolved
 from polarface.optim.uncertainty import merge as merge_uncertainty
 from polarface.optim.uncertainty import texel_uncertainty
 from polarface.optim.uncertainty import wanted as uncertainty_wanted
@@ -179,6 +180,7 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
     caster = EmbreeCaster(capture.mesh.positions, capture.mesh.faces)
     levels = cfg.levels()
     phases = phases_for(cfg)
+    asked, choice = cfg, None  # cfg: what the run fits with (--solver auto resolved below); asked: as given
     # the steps so far; the checkpoint keeps them as metrics.json's {"phases": [...], "records": {}}
     steps = ([StepMetrics.from_json(s, out / CHECKPOINT, f"metrics.phases[{i}]")
               for i, s in enumerate(state["metrics"]["phases"])] if state else [])
@@ -198,7 +200,8 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
 
     def save(phase_i, level_i, ls: LevelState):
         save_checkpoint(out / CHECKPOINT, {
-            "config": cfg.to_json(), "phase": phase_i, "level": level_i, "variables": variables.state_dict(),
+            "config": asked.to_json(), "solver_choice": choice.to_json() if choice is not None else None,
+            "phase": phase_i, "level": level_i, "variables": variables.state_dict(),
             "level_state": {"iteration": ls.iteration, "history": ls.history, "optimizer": ls.optimizer,
                             "generator": ls.generator},
             "metrics": {"phases": [s.to_json() for s in steps], "records": {}}, "total_iterations": total_iters,
@@ -215,24 +218,52 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
             uncertainty_map = uncertainty_map.numpy()
     else:  # the run's state from the start: killed during ray casting, it resumes (records cached per frame)
         save(0, 0, lstate)
-    for pi, phase in enumerate(phases):
-        if pi < start_phase:
-            continue
-        t_phase = time.perf_counter()
+    def step_frames(phase) -> list[int]:
         ids = train_frames(capture, cfg, phase.polarizations)
         if not ids:
             raise InputError(capture.manifest.path, f"no training frames for the {phase.name} step "
                              f"({'/'.join(phase.polarizations)}, kinds: {cfg.frame_kinds})", key="frames",
                              expected="frames with split 'train' of that polarization")
-        t_rec = time.perf_counter()
-        on_stage(f"ray casting ({phase.name})")
+        return ids
+
+    def cast(name: str, ids: list[int]):
+        on_stage(f"ray casting ({name})")
         clipped: dict[int, int] = {}
         records = build_capture_records(capture, ids, CastOptions(silhouette_band=cfg.silhouette_band,
                                                                   drop_clipped=cfg.drop_clipped),
-                                     use_attenuation=cfg.use_attenuation, cache_dir=out / "cache" / "records",
-                                     progress=progress, caster=caster, clipped=clipped, workers=cast_workers)
+                                        use_attenuation=cfg.use_attenuation, cache_dir=out / "cache" / "records",
+                                        progress=progress, caster=caster, clipped=clipped, workers=cast_workers)
         if cfg.records_on == "device":  # else they stay on the host; each batch's are copied over (level_data)
             records = records.to(device)
+        return records, clipped
+
+    first_cast = None
+    if asked.solver == "auto":  # chosen once, from the first step's views at its last level (optim.solver_choice)
+        if state is not None and state.get("solver_choice") is not None:
+            choice = SolverChoice.from_json(state["solver_choice"])
+        elif needs_views(asked):
+            t_rec = time.perf_counter()
+            records, clipped = cast(phases[0].name, step_frames(phases[0]))
+            first_cast = (records, clipped, t_rec)
+            views = level_data(records, levels[-1], cfg.coarse_to_fine, mesh_t, frames_t, count_views=True).views
+            choice = choose(asked, views_summary(views).median_views)
+            del records, views
+        else:
+            choice = choose(asked, None)
+        cfg = resolved(asked, choice)
+        phases = phases_for(cfg)
+        log.info("solver auto: %s (%s)", choice.solver, choice.reason)
+    for pi, phase in enumerate(phases):
+        if pi < start_phase:
+            continue
+        t_phase = time.perf_counter()
+        ids = step_frames(phase)
+        t_rec = time.perf_counter()
+        if first_cast is not None and pi == 0:  # cast already, for --solver auto's choice
+            records, clipped, t_rec = first_cast
+            first_cast = None
+        else:
+            records, clipped = cast(phase.name, ids)
         if sum(clipped.values()):
             log.info("%s: %d clipped pixels in %d frames %s", phase.name, sum(clipped.values()),
                      sum(1 for v in clipped.values() if v), "not used" if cfg.drop_clipped else "used (drop_clipped off)")
@@ -303,7 +334,7 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
         del records
 
     evidence_summary = _write_outputs(capture, out, cfg, variables, evidence, views_map, uncertainty_map)
-    warns = [w for w in (views_warning(steps), budget_warning(cfg, device)) if w]
+    warns = [w for w in (views_warning(steps, hint=not is_few_views_config(cfg)), budget_warning(cfg, device)) if w]
     for w in warns:
         log.warning("%s", w)
     metrics = RunMetrics(
@@ -317,14 +348,15 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
         # per frame index; 1 for frames no step used (val)
         frame_gain=(variables.tensors["frame_gain"].detach().cpu().tolist() if "frame_gain" in variables.tensors
                     else None),
-        memory_budget_mb=cfg.memory_budget_mb or None)
+        memory_budget_mb=cfg.memory_budget_mb or None,
+        solver_choice=choice.to_json() if choice is not None else None)
     write_json_atomic(out / "metrics.json", metrics.to_json())
     run_state.finish(out)  # last: marks the run directory finished
     log.info("done: %s", out)
     return metrics
 
 
-FEW_VIEWS_WARNING = 3  # warn when the median texel seen at all was seen from fewer frames than this
+FEW_VIEWS_WARNING = FEW_VIEWS  # warn when the median texel seen at all was seen from fewer frames than this
 
 
 def views_summary(views: torch.Tensor | None, normal_min_views: int = 0) -> ViewsMetrics:
@@ -343,17 +375,19 @@ def views_summary(views: torch.Tensor | None, normal_min_views: int = 0) -> View
                         else None)
 
 
-# measured on the benchmark's few-view head captures, noisy and noise-free (docs/benchmarks.md, "The normal map's
-# own weight"): every map at or above the delighting baselines and the flat normal map
-FEW_VIEWS_PRIOR_HINT = ("; for captures this short, --solver gn --fit-diffuse-falloff --normal-min-views 3 "
-                        "--evidence-prior auto chooses, level by level, how strongly texels seen once or twice are "
-                        "held near their neighbourhood's")
+# measured on the benchmark's few-view head captures, noisy and noise-free (docs/benchmarks.md, "`--solver auto`"):
+# every map at or above the delighting baselines and the flat normal map
+FEW_VIEWS_PRIOR_HINT = ("; for captures this short, --solver auto (the default) fits with gn and --fit-diffuse-falloff "
+                        "--normal-min-views 3 --evidence-prior auto, which hold texels seen once or twice near their "
+                        "neighbourhood's")
 
 
-def views_warning(steps: list[StepMetrics]) -> str | None:
+def views_warning(steps: list[StepMetrics], hint: bool = True) -> str | None:
     """One line when the median texel was seen from fewer than FEW_VIEWS_WARNING frames in some step (a
     very short capture): with one or two views a normal map cannot be told from albedo and shading, and
-    it can come out worse than the mesh's own normals."""
+    it can come out worse than the mesh's own normals. `hint`: name the settings measured best for such
+    captures (left out where the run used them)."""
+    more = FEW_VIEWS_PRIOR_HINT if hint else ""
     for p in steps:
         v = p.views
         if v is not None and v.median_views is not None and v.median_views < FEW_VIEWS_WARNING:
@@ -362,9 +396,9 @@ def views_warning(steps: list[StepMetrics]) -> str | None:
             if v.share_normal_fixed:
                 return (head + f"{100 * v.share_normal_fixed:.0f}% of them held the normal of the coarser level, "
                         "the mesh's at the first (--normal-min-views), so the map has little detail there; capture more views "
-                        "(the paper had dozens per texel)" + FEW_VIEWS_PRIOR_HINT)
+                        "(the paper had dozens per texel)" + more)
             return (head + "its normal map may be worse than the mesh's own normals; capture more views (the "
-                    "paper had dozens per texel), or pass --normal-min-views 3" + FEW_VIEWS_PRIOR_HINT)
+                    "paper had dozens per texel), or pass --normal-min-views 3" + more)
     return None
 
 
