@@ -306,3 +306,5 @@ def test_resume_takes_the_interrupted_runs_auto_choices(synthetic_tiny_capture, 
     assert rc == 0
     assert re.search(r"preset +smoke \(from the interrupted run\)", out), out
     assert re.search(r"resolution +128 \(from the interrupted run\)", out), out
+    # begun with adam (before --solver auto was the default): it continues with adam, no choice to make
+    assert not re.search(r"^ +solver ", out, re.M), out

@@ -26,17 +26,19 @@ from polarface.optim.solver_choice import FEW_VIEWS
 EXAMPLE = "polarface reconstruct my_capture --out my_run"
 
 
-def _saved_choices(a) -> tuple[str, object]:
-    """--resume with auto choices: take the interrupted run's preset and resolution."""
+def _saved_choices(a) -> tuple[str, object, str]:
+    """--resume with auto choices: take the interrupted run's preset, resolution and solver (a run begun before
+    --solver auto was the default continues with the solver it began with)."""
     from polarface.io.config_file import read_config
 
-    preset, res = a.preset, a.resolution
+    preset, res, solver = a.preset, a.resolution, a.solver
     cfg_file = a.out / "config.json"
-    if a.resume and cfg_file.is_file() and "auto" in (preset, res):
+    if a.resume and cfg_file.is_file() and "auto" in (preset, res, solver):
         saved = read_config(cfg_file)
         preset = saved.preset if preset == "auto" else preset
         res = saved.resolution if res == "auto" else res
-    return preset, res
+        solver = saved.solver if solver == "auto" else solver
+    return preset, res, solver
 
 
 def prior_weights(text: str) -> tuple:
@@ -99,7 +101,7 @@ def run(a) -> None:
         overrides["checkpoint_minutes"] = a.checkpoint_minutes
     if not a.resume:
         check_run_dir(a.out, None, resume=False)  # a non-empty RUN_DIR: say so before any work
-    preset, resolution = _saved_choices(a)
+    preset, resolution, overrides["solver"] = _saved_choices(a)
     capture = load_capture(a.capture, allow_outside_paths=a.allow_outside_paths)
     plan = make_plan(capture, a.out, preset=preset, resolution=resolution, device=a.device, overrides=overrides)
     if preset != a.preset or resolution != a.resolution:
