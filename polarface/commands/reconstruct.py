@@ -140,9 +140,11 @@ def run(a) -> None:
 
             logging.getLogger("polarface").removeHandler(handler)
     cuda = f", CUDA peak {metrics.cuda_peak_mb:.0f} MB" if metrics.cuda_peak_mb else ""
-    est = plan.estimate
+    est, which = plan.estimate, ""
+    if (metrics.solver_choice or {}).get("solver") == "gn" and plan.estimate_gn is not None:
+        est, which = plan.estimate_gn, " for gn"  # --solver auto chose it
     print(f"run directory: {a.out} ({metrics.seconds_this_session:.1f} s, peak RSS {metrics.peak_rss_mb:.0f} MB"
-          f"{cuda}; the plan's estimate: {span(est.seconds_min, est.seconds_max)}, {est.peak_mb:.0f} MB)")
+          f"{cuda}; the plan's estimate{which}: {span(est.seconds_min, est.seconds_max)}, {est.peak_mb:.0f} MB)")
     for w in metrics.warnings or []:
         print(f"warning: {w}", file=sys.stderr)
 

@@ -47,6 +47,8 @@ class Plan:
     val_frames: int
     surveys: dict[int, FrameSurvey]  # every training frame
     levers: tuple[str, ...] = ()  # the memory levers the plan set to fit the limit, in words
+    # --solver auto: the estimate were it to choose gn (`estimate` is adam's, its peak the larger of the two)
+    estimate_gn: cost_model.Estimate | None = None
 
     @property
     def limit_mb(self) -> float | None:
@@ -233,13 +235,14 @@ def choose_resolution(capture: Capture, cfg: FitConfig, surveys: dict[int, Frame
 
 
 def solver_auto(capture: Capture, cfg: FitConfig, steps, surveys: dict[int, FrameSurvey], device: str,
-                limit_mb: float | None) -> tuple[FitConfig, cost_model.Estimate, tuple[str, ...], str]:
+                limit_mb: float | None
+                ) -> tuple[FitConfig, cost_model.Estimate, tuple[str, ...], str, cost_model.Estimate | None]:
     """--solver auto: the memory levers that fit either solver it may choose (after the ray cast,
     `optim.solver_choice`; each lever leaves the maps as they are), adam's estimate with the larger of the
-    two peaks, and what it will choose from, with gn's time."""
+    two peaks, what it will choose from, with gn's time, and gn's estimate."""
     cfg_a, est_a, said_a = fit_memory(cfg, steps, device, limit_mb)
     if not needs_views(cfg):
-        return cfg_a, est_a, said_a, f"adam: --fit-exposure {cfg.fit_exposure} needs it"
+        return cfg_a, est_a, said_a, f"adam: --fit-exposure {cfg.fit_exposure} needs it", None
     g = few_views_config(cfg)
     cfg_g, _, said_g = fit_memory(g, steps_for(capture, g, surveys), device, limit_mb)
     cfg = replace(cfg_a, gbuffer_cache_mb=min(cfg_a.gbuffer_cache_mb, cfg_g.gbuffer_cache_mb),
@@ -255,7 +258,7 @@ def solver_auto(capture: Capture, cfg: FitConfig, steps, surveys: dict[int, Fram
     if est_g.peak_mb > est.peak_mb:
         why += f"; the memory is gn's (adam's ~{_mb(est.peak_mb)})"
         est = replace(est, peak_mb=est_g.peak_mb)
-    return cfg, est, tuple(dict.fromkeys(said_a + said_g)), why
+    return cfg, est, tuple(dict.fromkeys(said_a + said_g)), why, est_g
 
 
 def make_plan(capture: Capture, out: Path, *, preset: str = "auto", resolution: int | str = "auto",
@@ -297,13 +300,14 @@ def make_plan(capture: Capture, out: Path, *, preset: str = "auto", resolution: 
     choices.append(("resolution", str(r), why))
     free = free_memory_mb(dev)
     kind, limit = "cuda" if is_gpu else "cpu", memory_limit_mb(cfg.memory_budget_mb, free)
+    est_gn = None
     if cfg.solver == "auto":
-        cfg, est, levers, why = solver_auto(capture, cfg, steps, surveys, kind, limit)
+        cfg, est, levers, why, est_gn = solver_auto(capture, cfg, steps, surveys, kind, limit)
         choices.append(("solver", "auto", why))
     else:
         cfg, est, levers = fit_memory(cfg, steps, kind, limit)
     val = sum(1 for f in capture.frames if f.split == "val")
-    return Plan(cfg, steps, est, tuple(choices), capture, Path(out), free, val, surveys, levers)
+    return Plan(cfg, steps, est, tuple(choices), capture, Path(out), free, val, surveys, levers, est_gn)
 
 
 def memory_alternatives(plan: Plan) -> list[str]:
