@@ -36,6 +36,19 @@ def test_a_levels_evidence_prior_choice_reads_and_writes_back_unchanged(tmp_path
     assert m.to_json() == d
 
 
+SOLVER = {"solver": "gn", "median_views": 2.0, "few_views_below": 3, "reason": "the median texel is seen by 2"}
+
+
+@pytest.mark.parametrize("solver", [SOLVER, {**SOLVER, "solver": "adam", "median_views": None}])
+def test_the_solver_auto_choice_reads_and_writes_back_unchanged(tmp_path, solver):
+    d = {**copy.deepcopy(OLD), "solver_choice": solver}
+    path = tmp_path / "metrics.json"
+    path.write_text(json.dumps(d))
+    m = RunMetrics.read(path)
+    assert m.solver_choice == solver and m.to_json() == d
+    assert RunMetrics.from_json(OLD).solver_choice is None  # before --solver auto (or a solver given)
+
+
 def test_an_old_file_reads_with_its_newer_keys_none_and_writes_back_unchanged(tmp_path):
     path = tmp_path / "metrics.json"
     path.write_text(json.dumps(OLD))
@@ -60,6 +73,10 @@ def test_an_old_file_reads_with_its_newer_keys_none_and_writes_back_unchanged(tm
      "phases[0].levels[0].evidence_prior.held_out_loss.0.1", "a number"),
     (lambda d: d["phases"][0]["levels"][0].update(evidence_prior={k: v for k, v in CHOICE.items() if k != "weight"}),
      "phases[0].levels[0].evidence_prior.weight", "a number"),
+    (lambda d: d.update(solver_choice={**SOLVER, "solver": "lbfgs"}), "solver_choice.solver", "'adam' or 'gn'"),
+    (lambda d: d.update(solver_choice={**SOLVER, "median_views": "two"}), "solver_choice.median_views",
+     "a number or null"),
+    (lambda d: d.update(solver_choice="gn"), "solver_choice", "an object"),
 ])
 def test_a_malformed_file_is_one_input_error_naming_the_key(tmp_path, change, key, expected):
     d = copy.deepcopy(OLD)

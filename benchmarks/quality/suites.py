@@ -25,6 +25,8 @@ class Suite:
 
     def config(self, scene: str, device: str) -> FitConfig:
         """The full method's configuration for a scene of this suite."""
+        if self.name == "views":  # the CPU's `reconstruct` default for the tiny capture: --preset fast, 512²
+            return make_config("fast", resolution=512, device=device)
         if self.name in ("quick", "calibration", "clipping"):
             return make_config("smoke", max_iterations=QUICK_ITERATIONS, min_iterations=QUICK_ITERATIONS,
                                window=50, device=device)
@@ -161,6 +163,11 @@ SUITES = {
                             "views": ("lee-perry-smith-short",), "gn_views": ("lee-perry-smith-short",),
                             **{m: ("lee-perry-smith-short",) for m in LOWPASS_METHODS["gn_views"]},
                             **{m: ("lee-perry-smith-lambert",) for m in LOWPASS_METHODS["gn_falloff_views"]}}),
+    "views": Suite("views", ("synthetic-clean",), ("full", "gfv_auto", "auto") + BASELINES, "tiny", "small",
+                   "--solver auto's rule on the tiny synthetic capture fitted at 512² (`fast` preset; what "
+                   "`reconstruct --resolution auto` picks for it on a CPU), where the median texel is seen by one "
+                   "frame: Adam vs gn with the few-views settings vs --solver auto (at 256², median 4 views: the "
+                   "convergence suite)"),
     "calibration": Suite("calibration", ("synthetic-clean", "synthetic-jitter"),
                          ("full", "no_attenuation", "calibrated_attenuation", "fit_exposure_wb"), "tiny", "small",
                          "tiny synthetic capture (quick-suite schedule): M recovered by `calibrate flash` vs the true "

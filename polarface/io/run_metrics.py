@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from polarface.errors import InputError
 from polarface.io.json_file import read_json_object
 from polarface.io.json_reader import BOOL, DICT, FLOAT, INT, LIST, STR, JsonReader
 
@@ -72,6 +73,17 @@ def _prior_choice(r: JsonReader) -> dict | None:
     if c.get("normal_weight", FLOAT, optional=True) is not None:  # written since the normal map has its own weight
         out["normal_weight"] = c.d["normal_weight"]
     return out | {"held_out_loss": dict(losses.d), "held_frames": c.get("held_frames", INT), "passes": c.get("passes", INT)}
+
+
+def _solver_choice(r: JsonReader) -> dict | None:
+    """`solver_choice` (--solver auto), its values checked (None where it is missing)."""
+    if r.get("solver_choice", DICT, optional=True) is None:
+        return None
+    c = r.sub("solver_choice")
+    if c.get("solver", STR) not in ("adam", "gn"):
+        raise InputError(r.path, f"is {c.d['solver']!r:.40}", key=c.key("solver"), expected="'adam' or 'gn'")
+    return {"solver": c.d["solver"], "median_views": c.get("median_views", FLOAT, nullable=True),
+            "few_views_below": c.get("few_views_below", INT), "reason": c.get("reason", STR)}
 
 
 @dataclass
@@ -212,7 +224,7 @@ class RunMetrics:
             warnings=warnings, frame_gain=r.get("frame_gain", LIST, optional=True),
             records=r.get("records", DICT, optional=True) or {},
             memory_budget_mb=r.get("memory_budget_mb", FLOAT, optional=True),
-            solver_choice=r.get("solver_choice", DICT, optional=True))
+            solver_choice=_solver_choice(r))
 
     @classmethod
     def read(cls, path: str | Path) -> RunMetrics:
