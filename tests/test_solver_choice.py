@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
+from run_compare import assert_same_textures
 
 from polarface.config import make_config
 from polarface.optim.prior_choice import AUTO_CHOICES
@@ -60,15 +60,6 @@ def test_the_choice_reads_back_and_refuses_what_it_cannot_be():
             SolverChoice.from_json(bad)
 
 
-def _maps_equal(a_dir, b_dir):
-    from polarface.rundir import read_run_dir
-
-    a, b = read_run_dir(a_dir), read_run_dir(b_dir)
-    for k in a.textures:
-        np.testing.assert_array_equal(a.textures[k], b.textures[k], err_msg=k)
-    assert a.material == b.material
-
-
 @pytest.mark.slow
 def test_auto_keeps_adam_where_texels_are_seen_often(synthetic_tiny_capture, tmp_path):
     """The tiny capture at 64² (median 12 views): adam, bit-identical to asking for it; the choice's median is
@@ -82,7 +73,7 @@ def test_auto_keeps_adam_where_texels_are_seen_often(synthetic_tiny_capture, tmp
     assert m.solver_choice["solver"] == "adam"
     assert m.solver_choice["median_views"] == m.steps[0].views.median_views >= FEW_VIEWS
     assert json.loads((tmp_path / "auto" / "config.json").read_text())["solver"] == "auto"  # as asked
-    _maps_equal(tmp_path / "auto", tmp_path / "adam")
+    assert_same_textures(tmp_path / "auto", tmp_path / "adam")
 
 
 @pytest.mark.slow
@@ -103,14 +94,14 @@ def test_auto_fits_with_gn_where_texels_are_seen_once_and_resumes_with_its_choic
     assert m.steps[0].levels[-1].evidence_prior is not None  # --evidence-prior auto chose
     assert all("--solver auto (the default)" not in w for w in m.warnings or [])
     reconstruct(synthetic_tiny_capture, tmp_path / "asked", few_views_config(auto), progress=False)
-    _maps_equal(tmp_path / "auto", tmp_path / "asked")
+    assert_same_textures(tmp_path / "auto", tmp_path / "asked")
 
     with pytest.raises(FitInterrupted):
         reconstruct(synthetic_tiny_capture, tmp_path / "part", auto, progress=False,
                     stop_after_iterations=m.total_iterations - 2)
     r = reconstruct(synthetic_tiny_capture, tmp_path / "part", auto, progress=False, resume=True)
     assert r.solver_choice == m.solver_choice
-    _maps_equal(tmp_path / "auto", tmp_path / "part")
+    assert_same_textures(tmp_path / "auto", tmp_path / "part")
 
 
 def test_the_plan_fits_the_memory_of_either_solver_auto_may_choose(synthetic_tiny_capture, tmp_path):
