@@ -128,3 +128,22 @@ def test_the_plan_fits_the_memory_of_either_solver_auto_may_choose(synthetic_tin
     assert tight.levers and tight.cfg.gbuffer_cache_mb == 0 and tight.fits_memory
     assert tight.cfg.solver == "auto"
     assert not plan(solver="auto", memory_budget_mb=adam.estimate.peak_mb + 1).fits_memory  # adam's would, gn's not
+
+
+def test_a_checkpoint_whose_choice_is_malformed_is_one_input_error_naming_it(synthetic_tiny_capture, tmp_path):
+    from polarface.errors import InputError
+    from polarface.jobs.reconstruct import CHECKPOINT, reconstruct
+    from polarface.optim.checkpoint import load_checkpoint, save_checkpoint
+    from polarface.optim.fit import FitInterrupted
+
+    cfg = make_config("smoke", solver="auto", resolution=64, levels=(16, 32, 64), max_iterations=20,
+                      min_iterations=20, uncertainty="off", checkpoint_minutes=0.0)
+    run = tmp_path / "run"
+    with pytest.raises(FitInterrupted):
+        reconstruct(synthetic_tiny_capture, run, cfg, progress=False, stop_after_iterations=5)
+    state = load_checkpoint(run / CHECKPOINT)
+    assert state["solver_choice"]["solver"] == "adam"  # the choice is in the checkpoint
+    save_checkpoint(run / CHECKPOINT, {**state, "solver_choice": {"solver": "lbfgs"}})
+    with pytest.raises(InputError) as e:
+        reconstruct(synthetic_tiny_capture, run, cfg, progress=False, resume=True)
+    assert e.value.file == str(run / CHECKPOINT) and e.value.key == "solver_choice", str(e.value)

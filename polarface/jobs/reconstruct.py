@@ -95,6 +95,12 @@ def check_run_dir(out: Path, cfg: FitConfig | None, resume: bool, load: bool = T
         if missing:
             raise InputError(ckpt, f"not a polarface checkpoint (no {', '.join(sorted(missing))})",
                              expected="a checkpoint written by polarface reconstruct")
+        if state.get("solver_choice") is not None:  # --solver auto's choice, read again below
+            try:
+                SolverChoice.from_json(state["solver_choice"])
+            except ValueError as e:
+                raise InputError(ckpt, str(e), key="solver_choice",
+                                 expected="{'solver': 'adam' or 'gn', ...}, as polarface reconstruct writes it") from None
         # may differ on resume: where it runs, and the memory levers (the same results, up to rounding)
         same = {k: getattr(cfg, k) for k in ("device", "checkpoint_minutes", "memory_budget_mb", "gbuffer_cache_mb",
                                              "batch_chunk_records", "records_on")}
