@@ -194,3 +194,87 @@ def test_flash_cli_and_bad_photo(tmp_path, capsys):
     write_png(black, np.zeros((108, 192, 3), np.float32), bits=8)
     assert main(["calibrate", "flash", str(black), "--out", str(out), "--distance", "0.3", "--hfov", "69"]) == 2
     assert "usable" in capsys.readouterr().err
+
+
+# --- a tilted target rendered from docs/calibration.md's convention, not from polarface's geometry ------------
+
+def _hidden_map(w: int, h: int) -> np.ndarray:
+    """A smooth hot spot (log M a quadratic) in x in [-1, 1] across the width, y scaled by h / w."""
+    y, x = np.mgrid[0:h, 0:w]
+    xn, yn = (x + 0.5) / w * 2 - 1, ((y + 0.5) / h * 2 - 1) * h / w
+    return np.exp(-0.9 * (xn - 0.1) ** 2 - 1.4 * yn ** 2 + 0.08 * xn * yn)
+
+
+def _tilted_wall(w: int, h: int, hfov: float, depth: float, yaw: float, pitch: float, m: np.ndarray) -> np.ndarray:
+    """Linear photo of a flat Lambertian wall lit by a flash at the lens: the wall's point on the optical
+    axis at `depth`; yaw turns it about the camera's vertical axis with its RIGHT side farther for
+    yaw > 0, pitch about the horizontal axis with its TOP farther for pitch > 0 (one of the two non-zero).
+    Pinhole camera (x right, y down, z forward), pixel centres at +0.5; value = M · cos(incidence) / d²."""
+    f = w / (2 * np.tan(np.deg2rad(hfov) / 2))
+    v, u = np.mgrid[0:h, 0:w] + 0.5
+    ray = np.stack([(u - w / 2) / f, (v - h / 2) / f, np.ones((h, w))], -1)
+    a, b = np.deg2rad(yaw), np.deg2rad(pitch)
+    # the wall spanned by its rightward and upward directions through (0, 0, depth)
+    right = np.array([np.cos(a), 0.0, np.sin(a)])  # to the right, deeper for a > 0
+    up = np.array([0.0, -np.cos(b), np.sin(b)])  # up (-y), deeper for b > 0
+    normal = np.cross(up, right)
+    normal /= np.linalg.norm(normal) * np.sign(normal[2])
+    t = depth * normal[2] / (ray @ normal)  # ray * t on the wall: (ray * t - (0, 0, depth)) . normal = 0
+    hit = ray * t[..., None]
+    dist = np.linalg.norm(hit, axis=-1)
+    cos = (hit @ normal) / dist  # the flash at the lens: incidence along the hit direction
+    return m * cos / dist ** 2
+
+
+@pytest.mark.parametrize("yaw,pitch", [(10.0, 0.0), (0.0, 10.0)])
+def test_flash_tilt_follows_the_documented_sign(tmp_path, yaw, pitch):
+    """One photo of a wall turned 10 degrees (right side / top farther, as the help says), rendered
+    here from the documented convention: `calibrate flash --yaw/--pitch` recovers the hidden map to
+    ~1 % RMS (with the sign flipped it was 30 % off)."""
+    from polarface.io.images import read_image, write_exr
+
+    w, h, hfov, depth = 192, 128, 70.0, 0.4
+    m_true = _hidden_map(w, h)
+    lin = _tilted_wall(w, h, hfov, depth, yaw, pitch, m_true)
+    lin = (lin / lin.max() * 0.7).astype(np.float32)
+    photo, out = tmp_path / "wall.exr", tmp_path / "m.exr"
+    write_exr(photo, np.repeat(lin[..., None], 3, axis=-1))
+    tilt = ["--yaw", str(yaw)] if yaw else ["--pitch", str(pitch)]
+    normal_distance = depth * np.cos(np.deg2rad(yaw or pitch))  # --distance is along the wall's normal
+    assert main(["calibrate", "flash", str(photo), "--out", str(out), "--distance", f"{normal_distance:.6f}",
+                 *tilt, "--hfov", str(hfov)]) == 0
+    m = read_image(out).pixels[..., 0]
+    rel = m / (m_true / m_true.max()) - 1
+    assert np.sqrt(np.mean(rel ** 2)) < 0.01
+
+
+def test_flash_one_photo_capture_without_scene_scale_and_bad_flags(tmp_path, capsys):
+    """--capture takes a capture `inspect` accepts that has a mesh but no scene_scale; one photo gives a
+    valid JSON report (repeatability null, printed n/a); --out not .exr, --hfov outside (0, 180) and a
+    distance <= 0 are one line naming the flag."""
+    from polarface.io.images import write_exr
+
+    w, h = 192, 128
+    cap = _tiny_capture(tmp_path / "cap", np.full((h, w, 3), 0.5, np.float32))
+    m = json.loads((cap / "capture.json").read_text())
+    del m["scene_scale"]  # derived from mesh.obj, as inspect does
+    (cap / "capture.json").write_text(json.dumps(m))
+    hfov = float(np.rad2deg(2 * np.arctan(w / (2 * 500.0))))  # the capture's fl_x
+    lin = _tilted_wall(w, h, hfov, 0.4, 0.0, 0.0, _hidden_map(w, h))
+    photo, out = tmp_path / "wall.exr", tmp_path / "m.exr"
+    write_exr(photo, np.repeat((lin / lin.max() * 0.7).astype(np.float32)[..., None], 3, axis=-1))
+    assert main(["calibrate", "flash", str(photo), "--out", str(out), "--distance", "0.4", "--capture", str(cap)]) == 0
+    assert "repeatability n/a" in capsys.readouterr().out
+
+    def no_nan(token):
+        raise AssertionError(f"{token} in the JSON report")
+
+    rep = json.loads(out.with_suffix(".json").read_text(), parse_constant=no_nan)
+    assert rep["photos"][0]["repeatability_rms"] is None and rep["photos"][0]["residual_rms"] < 0.01
+    for flags, named in [(["--out", str(tmp_path / "m.png"), "--distance", "0.4", "--hfov", "60"], "--out"),
+                         (["--out", str(out), "--distance", "0.4", "--hfov", "200"], "--hfov"),
+                         (["--out", str(out), "--distance", "-0.4", "--hfov", "60"], "--distance")]:
+        assert main(["calibrate", "flash", str(photo), *flags]) == 2
+        err = capsys.readouterr().err.strip()
+        assert named in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "m.png").exists()

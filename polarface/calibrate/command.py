@@ -94,20 +94,30 @@ def cmd_color(a) -> None:
             print("  (it refers to the capture's own files: pass --allow-outside-paths to inspect / reconstruct it)")
 
 
+def _check_hfov(a) -> None:
+    """Without --capture, --hfov must be a pinhole's field of view."""
+    if a.capture is not None:
+        return
+    if a.hfov is None:
+        raise InputError("--hfov", "the camera is unknown", expected="--capture CAPTURE or --hfov DEGREES")
+    if not 0 < a.hfov < 180:
+        raise InputError("--hfov", f"{a.hfov:g} degrees is not a pinhole field of view", expected="degrees in (0, 180)")
+
+
 def _intrinsics_for(a, w: int, h: int):
     from polarface.capture.cameras import Intrinsics
 
     if a.capture is not None:
         from polarface.capture.manifest import load_manifest
 
-        m = load_manifest(a.capture, require_files=False)
+        # only the cameras are read: the scene's scale does not matter (the capture need not state it)
+        m = load_manifest(a.capture, scene_scale=1.0, require_files=False)
         for f in sorted(m.frames, key=lambda f: f.kind != "photo"):
             if (f.camera.intrinsics.width, f.camera.intrinsics.height) == (w, h):
                 return f.camera.intrinsics
         raise InputError(m.path, f"no frame is {w}x{h} like the flat-target photos", key="frames",
                          expected="flat-target photos taken with the capture's photo resolution")
-    if a.hfov is None:
-        raise InputError("--hfov", "the camera is unknown", expected="--capture CAPTURE or --hfov DEGREES")
+    _check_hfov(a)
     f = w / (2.0 * np.tan(np.deg2rad(a.hfov) / 2))
     return Intrinsics(f, f, w / 2, h / 2, w, h)
 
@@ -131,6 +141,13 @@ def cmd_flash(a) -> None:
                         per_photo(a.pitch, "--pitch", 0.0))
     if dist[0] is None:
         raise InputError("--distance", "missing", expected="the target's distance in metres (one, or one per photo)")
+    if not all(np.isfinite(d) and d > 0 for d in dist):
+        raise InputError("--distance", f"{' '.join(f'{d:g}' for d in a.distance)} is not a distance in front of "
+                         "the camera", expected="metres > 0 (one, or one per photo)")
+    if a.out.suffix.lower() != ".exr":
+        raise InputError(a.out, f"'{a.out.suffix}' is not .exr", key="--out",
+                         expected="an .exr file (the map is written as a one-channel float EXR)")
+    _check_hfov(a)  # before any photo is read
     photos, size = [], None
     for p in a.images:
         lin, enc = linear_photo(p, a.color_space)
@@ -151,8 +168,9 @@ def cmd_flash(a) -> None:
     report["min"], report["max"] = float(m.min()), float(m.max())
     a.out.with_suffix(".json").write_text(json.dumps(report, indent=1) + "\n")
     for ph in report["photos"]:
-        print(f"{ph['image']}: residual {100 * ph['residual_rms']:.2f} % RMS, repeatability "
-              f"{100 * ph['repeatability_rms']:.2f} % RMS / {100 * ph['repeatability_max']:.2f} % max")
+        rep = ("n/a (one photo)" if ph["repeatability_rms"] is None else
+               f"{100 * ph['repeatability_rms']:.2f} % RMS / {100 * ph['repeatability_max']:.2f} % max")
+        print(f"{ph['image']}: residual {100 * ph['residual_rms']:.2f} % RMS, repeatability {rep}")
     print(f"M: {w}x{h}, peak 1, min {m.min():.3f}; written: {a.out} (+ {a.out.with_suffix('.json').name})")
     if a.apply:
         def edit(mj, rel):

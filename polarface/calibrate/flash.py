@@ -45,8 +45,10 @@ class TargetPose:
 
     def normal(self) -> np.ndarray:
         """Unit normal in camera coordinates (OpenCV: x right, y down, z forward), pointing away from the camera."""
+        # plane n·x = distance: a point right of centre (x > 0) lies at depth (distance + x sin(yaw)) / cos(yaw),
+        # farther for yaw > 0; one above centre (y < 0 in OpenCV axes) farther for pitch > 0
         a, b = np.deg2rad(self.yaw), np.deg2rad(self.pitch)
-        n = np.array([np.sin(a) * np.cos(b), -np.sin(b), np.cos(a) * np.cos(b)])
+        n = np.array([-np.sin(a) * np.cos(b), np.sin(b), np.cos(a) * np.cos(b)])
         return n / np.linalg.norm(n)
 
 
@@ -86,7 +88,7 @@ class FlashFit:
     height: int
     log_offsets: np.ndarray  # (photos,) log k_i
     residual_rms: np.ndarray  # (photos,) RMS relative residual of the used pixels
-    repeatability: np.ndarray  # (photos,) RMS relative difference of that photo's own M from the joint M
+    repeatability: np.ndarray  # (photos,) RMS relative difference of that photo's own M from the joint M (NaN: one photo)
     repeatability_max: np.ndarray  # (photos,) max relative difference
     peak: float  # max of the unnormalized model over the image (the map is divided by it)
 
@@ -96,10 +98,13 @@ class FlashFit:
         return evaluate_map(self.coefficients, self.degree, w, h) / self.peak
 
     def to_json(self, paths: list[str]) -> dict:
+        """The report; repeatability is null with one photo (there is no joint map to compare with)."""
+        def num(v):
+            return round(float(v), 5) if np.isfinite(v) else None
+
         return {"format": "polarface-flash-attenuation/1", "degree": self.degree, "size": [self.width, self.height],
                 "normalization": "peak = 1",
-                "photos": [{"image": p, "residual_rms": round(float(r), 5), "repeatability_rms": round(float(a), 5),
-                            "repeatability_max": round(float(b), 5)}
+                "photos": [{"image": p, "residual_rms": num(r), "repeatability_rms": num(a), "repeatability_max": num(b)}
                            for p, r, a, b in zip(paths, self.residual_rms, self.repeatability,
                                                  self.repeatability_max)]}
 

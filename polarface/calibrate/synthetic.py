@@ -75,14 +75,14 @@ def flat_target_photo(intr, attenuation: np.ndarray, *, distance: float, yaw: fl
     """An sRGB-encoded photo of a flat grey Lambertian plane lit by the flash: value = k · M(p) · cos / d²,
     k chosen so that the brightest pixel is `level` (linear). `attenuation`: M at the photo's size.
     `dust`: that many dark spots on the target (outliers the fit must ignore)."""
+    from polarface.calibrate.flash import TargetPose
     from polarface.capture.cameras import pixel_directions_camera
 
     w, h = intr.width, intr.height
     rng = np.random.default_rng(seed)
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
     r = pixel_directions_camera(intr, xs + 0.5, ys + 0.5)
-    a, b = np.deg2rad(yaw), np.deg2rad(pitch)
-    normal = np.array([np.sin(a) * np.cos(b), -np.sin(b), np.cos(a) * np.cos(b)])
+    normal = TargetPose(distance, yaw, pitch).normal()
     p0 = distance * normal  # the plane's point nearest the camera
     hit = r * ((p0 @ normal) / (r @ normal))[..., None]
     light = np.asarray(flash_cv, np.float64) - hit
