@@ -317,6 +317,38 @@ def test_error_nerfstudio_inputs(truth, synthetic_tiny_capture, tmp_path, capsys
     assert not (tmp_path / "out").exists()
 
 
+def test_nerfstudio_frame_names_split_by_repeated_patterns(truth, synthetic_tiny_capture, tmp_path, capsys):
+    """ns-process-data renames the images frame_00001.png ... in their sorted order (cross_* before
+    parallel_*): repeated --cross / --parallel patterns all count, N-M ranges split the numbered names,
+    and the default rule's error names the flags."""
+    from dataclasses import replace
+
+    m = truth[0]
+    ns = tmp_path / "ns"
+    (ns / "images").mkdir(parents=True)
+    order = sorted(m.frames, key=lambda f: f.file_path.name)
+    frames, pol = [], {}
+    for i, f in enumerate(order):
+        dst = ns / "images" / f"frame_{i + 1:05d}.png"
+        shutil.copy(f.file_path, dst)
+        frames.append(replace(f, file_path=dst.resolve()))
+        pol[dst.name] = f.polarization
+    write_nerfstudio(replace(m, frames=tuple(frames)), ns / "transforms.json")
+    n_cross = sum(p == "cross" for p in pol.values())
+    assert 4 < n_cross < len(order)
+    base = ["import", "nerfstudio", ns / "transforms.json", "--mesh", synthetic_tiny_capture / "mesh.obj"]
+    _, err = _cli(base + ["--out", tmp_path / "out0"], capsys)
+    assert "--cross" in err and "--parallel" in err, err
+    # the cross range given in two parts, the parallel one as a range and a glob on one file name
+    last = f"frame_{len(order):05d}.png"
+    rc = main([str(a) for a in base + ["--out", tmp_path / "out", "--cross", "1-4", "--cross", f"5-{n_cross}",
+                                       "--parallel", f"{n_cross + 1}-{len(order) - 1}", "--parallel", last]])
+    assert rc == 0, capsys.readouterr().err
+    got = load_manifest(tmp_path / "out" / "capture.json", scene_scale=1.0, allow_outside_paths=True)
+    assert len(got.frames) == len(order)
+    assert all(f.polarization == pol[f.file_path.name] for f in got.frames)
+
+
 def test_colmap_rig_with_a_non_reference_sensor(truth, synthetic_tiny_capture, tmp_path):
     """COLMAP >= 3.12 poses frames of rigs: an image of a rig's second sensor is at
     sensor_from_rig * rig_from_world, which the importer must compose (pycolmap does)."""

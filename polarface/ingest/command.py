@@ -17,11 +17,12 @@ def _common(p: argparse.ArgumentParser, images: bool) -> None:
                    help="mesh with UVs (.obj/.ply/.glb) in the tool's own frame and units (required)")
     p.add_argument("--out", type=Path, required=True, metavar="CAPTURE",
                    help="capture folder to write (capture.json); must not exist inside an input folder (required)")
-    p.add_argument("--cross", metavar="GLOB", default=None,
-                   help="images (relative path or file name, case-insensitive) filtered crossed "
-                        "(default: the path contains 'cross')")
-    p.add_argument("--parallel", metavar="GLOB", default=None,
-                   help="images filtered parallel (default: the path contains 'parallel')")
+    p.add_argument("--cross", metavar="PATTERN", action="append", default=None,
+                   help="images filtered crossed: a glob on the relative path or file name (case-insensitive), or "
+                        "N-M: the file name's last number in N..M (nerfstudio's frame_00001.png); repeatable, any "
+                        "one matching counts (default: the path contains 'cross')")
+    p.add_argument("--parallel", metavar="PATTERN", action="append", default=None,
+                   help="images filtered parallel, as --cross; repeatable (default: the path contains 'parallel')")
     p.add_argument("--video", metavar="GLOB", default=None,
                    help="images that are video frames (default: the path contains 'video', or the folder has the "
                         "frames.json sidecar of `polarface frames`); the others are photos")
@@ -37,7 +38,7 @@ def _common(p: argparse.ArgumentParser, images: bool) -> None:
 def _options(a):
     from polarface.ingest.common import ImportOptions
 
-    return ImportOptions(mesh=a.mesh, out=a.out, cross=a.cross, parallel=a.parallel, video=a.video,
+    return ImportOptions(mesh=a.mesh, out=a.out, cross=tuple(a.cross or ()), parallel=tuple(a.parallel or ()), video=a.video,
                          val_every=a.val_every, copy=a.copy, skip_unpolarized=a.skip_unpolarized)
 
 

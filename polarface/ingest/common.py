@@ -54,8 +54,8 @@ class ToolCamera:
 class ImportOptions:
     mesh: Path
     out: Path
-    cross: str | None = None  # glob; None: the path contains "cross"
-    parallel: str | None = None  # glob; None: the path contains "parallel"
+    cross: tuple[str, ...] = ()  # globs or N-M ranges (`matches`), any of them; empty: the path contains "cross"
+    parallel: tuple[str, ...] = ()  # the same; empty: the path contains "parallel"
     video: str | None = None  # glob; None: the path contains "video" or the image came from `polarface frames`
     val_every: int | None = None  # None: a few photos of each polarization; 0: none
     copy: bool = False
@@ -77,14 +77,24 @@ def _natural_key(s: str):
 
 
 def _matches(name: str, pattern: str) -> bool:
-    """A glob matches the image's relative path or its file name (case-insensitive)."""
+    """A glob matches the image's relative path or its file name (case-insensitive); a pattern N-M (two
+    whole numbers) matches a file name whose last number lies in [N, M] (nerfstudio's frame_00001.png)."""
     name, pattern = name.lower(), pattern.lower()
-    return fnmatch.fnmatchcase(name, pattern) or fnmatch.fnmatchcase(name.rsplit("/", 1)[-1], pattern)
+    file = name.rsplit("/", 1)[-1]
+    span = re.fullmatch(r"(\d+)-(\d+)", pattern.strip())
+    if span:
+        numbers = re.findall(r"\d+", file.rsplit(".", 1)[0])
+        return bool(numbers) and int(span[1]) <= int(numbers[-1]) <= int(span[2])
+    return fnmatch.fnmatchcase(name, pattern) or fnmatch.fnmatchcase(file, pattern)
+
+
+def matches_any(name: str, patterns) -> bool:
+    return any(_matches(name, p) for p in patterns)
 
 
 def polarization_of(name: str, opts: ImportOptions) -> str | None:
-    cross = _matches(name, opts.cross) if opts.cross else "cross" in name.lower()
-    parallel = _matches(name, opts.parallel) if opts.parallel else "parallel" in name.lower()
+    cross = matches_any(name, opts.cross) if opts.cross else "cross" in name.lower()
+    parallel = matches_any(name, opts.parallel) if opts.parallel else "parallel" in name.lower()
     if cross and parallel:
         return "both"
     return "cross" if cross else "parallel" if parallel else None
@@ -104,8 +114,8 @@ def name_list(items, limit: int = 5) -> str:
 
 def assign_polarization(source: Path, cams: list[ToolCamera], opts: ImportOptions) -> list[tuple[ToolCamera, str]]:
     out, unmatched = [], []
-    rule = ("--cross/--parallel globs" if opts.cross or opts.parallel
-            else "a path containing 'cross' or 'parallel'")
+    rule = ("the --cross/--parallel patterns" if opts.cross or opts.parallel
+            else "a path containing 'cross' or 'parallel', or --cross PATTERN / --parallel PATTERN")
     for c in cams:
         pol = polarization_of(c.name, opts)
         if pol == "both":
