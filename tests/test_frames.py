@@ -247,6 +247,48 @@ def test_photos_exif_exposure_and_orientation(tmp_path):
     assert np.abs(read_image(src / "e.png").pixels - up).max() < 1 / 255 + 1e-6
 
 
+def test_heic_exif_orientation_and_mixed_f_numbers(tmp_path):
+    """HEICs written by pillow-heif with EXIF orientation 6: one with the rotation pillow-heif writes
+    (irot) and one that has it only in EXIF (written upright-tagged, then the tag set to 6, as tools that
+    copy EXIF but not the transform leave it) both come out upright, and the sidecar says 6. JPEGs by
+    Pillow, one with an f-number and one without (same phone, fixed aperture): exposures from time and
+    ISO only, 2x apart, one warning."""
+    pillow_heif = pytest.importorskip("pillow_heif")
+    pillow_heif.register_heif_opener()
+    from polarface.ingest.extract_frames import extract_frames
+
+    src = tmp_path / "photos"
+    src.mkdir()
+    up = _texture(60, 80, seed=4)
+    stored = np.ascontiguousarray(np.rot90(up, k=1))  # EXIF 6: show turned 90 deg clockwise
+    _jpeg_with_exif(src / "irot.heic", stored, 1 / 60, 100, 1.8, orientation=6, fmt="HEIF")
+    only = src / "exif_only.heic"
+    _jpeg_with_exif(only, stored, 1 / 60, 100, 1.8, orientation=1, fmt="HEIF")
+    data = only.read_bytes()
+    tags = [(b"\x01\x12\x00\x03\x00\x00\x00\x01\x00\x01", b"\x01\x12\x00\x03\x00\x00\x00\x01\x00\x06"),
+            (b"\x12\x01\x03\x00\x01\x00\x00\x00\x01\x00", b"\x12\x01\x03\x00\x01\x00\x00\x00\x06\x00")]
+    (old, new), = [(o, n) for o, n in tags if data.count(o) == 1]  # orientation = 1, big- or little-endian
+    only.write_bytes(data.replace(old, new))
+    assert b"irot" not in only.read_bytes() and b"irot" in (src / "irot.heic").read_bytes()
+    assert read_exposure(only).orientation == 6 and read_exposure(src / "irot.heic").orientation == 6
+    _jpeg_with_exif(src / "a.jpg", up, 1 / 60, 100, 1.8)
+    _jpeg_with_exif(src / "b.jpg", up, 1 / 30, 100)  # no FNumber tag: twice a's light at a fixed aperture
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        entries = extract_frames(sorted(src.iterdir()), tmp_path / "frames", log=lambda _: None)
+        via_exif = relative_exposures([src / "a.jpg", src / "b.jpg"])
+    assert len([w for w in caught if "f-number" in str(w.message)]) == 2  # once per set
+    by = {e["file"]: e for e in entries}
+    for name in ("irot.png", "exif_only.png"):
+        img = read_image(tmp_path / "frames" / name).pixels
+        assert img.shape[:2] == (60, 80) and np.abs(img - up).mean() < 0.03, name  # upright
+        assert by[name]["exif_orientation"] == 6
+    assert by["b.png"]["exposure"] / by["a.png"]["exposure"] == pytest.approx(2.0, rel=1e-6)
+    assert via_exif[1] / via_exif[0] == pytest.approx(2.0, rel=1e-6)
+    via_sidecar = relative_exposures([tmp_path / "frames" / "a.png", tmp_path / "frames" / "b.png"])
+    assert via_sidecar == pytest.approx(via_exif, rel=1e-9)
+
+
 def test_sharpness_measure_ranks_blur_under_noise():
     """The LoG measure keeps sharp > blurred (sigma 1 px) at a noise level (sigma 0.08 of full scale)
     where the plain Laplacian variance fails, on the project's synthetic skin texture (fine pores, smooth

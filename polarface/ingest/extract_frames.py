@@ -20,7 +20,7 @@ import numpy as np
 
 from polarface.errors import InputError
 from polarface.ingest.frames_sidecar import SIDECAR_NAME, write_sidecar
-from polarface.ingest.photo_exif import normalize_exposures, read_exposure
+from polarface.ingest.photo_exif import PhotoExposure, exposures_of, read_exposure
 from polarface.ingest.sharpness import sharpness
 from polarface.ingest.video_frames import VIDEO_SUFFIXES, VideoFrame, decode, probe
 from polarface.io.images import (
@@ -183,7 +183,8 @@ def extract_frames(sources: list[str | Path], out: str | Path, selection: Select
             entries.extend(_video(s, names[s], out, selection, log))
         else:
             entries.append(_photo(s, names[s], out, log))
-    rel = normalize_exposures([e["exposure_value"] for e in entries], [str(out / e["file"]) for e in entries])
+    tags = [PhotoExposure(e["exposure_time"], e["iso"], e["f_number"]) for e in entries]
+    rel = exposures_of(tags, [str(out / e["file"]) for e in entries])
     for e, r in zip(entries, rel):
         e["exposure"] = r
     write_sidecar(out, entries)

@@ -14,7 +14,9 @@ Format `polarface-frames/1`: {"format", "frames": [entry, ...]}, one entry per w
   source_bits     bits per sample of the source (8, 10, 12, 16); bit_depth: of the written image
   exposure_time, iso, f_number   EXIF tags of a photo (null where absent; always null for video)
   exposure_value  t * ISO / N^2 (null where unknown), see `polarface.ingest.photo_exif`
-  exposure        exposure_value relative to the median of this run's known values (1 where unknown)
+  exposure        exposure_value relative to the median of this run's known values (1 where unknown; where
+                  only some photos have an f-number, t * ISO for all: `photo_exif.exposures_of`)
+  exif_orientation is the file's EXIF value also for a HEIC, whose orientation libheif applies
 """
 
 from __future__ import annotations

@@ -11,7 +11,8 @@ Assumed: the flash (a phone's LED) is lit for the whole exposure, so its light s
 xenon flash, whose pulse is shorter than the shutter, breaks this); the camera's ISO is a linear
 gain; no exposure compensation or HDR merging changed the image after capture; the phone's tone
 curve is the sRGB curve the capture declares. A frame without the tags gets exposure 1, and a set
-with such frames gives one warning that names how many and the first.
+with such frames gives one warning that names how many and the first. A set where only some frames
+have an f-number uses it for none (`exposures_of`), with one warning.
 
 `relative_exposures` is the one function importers call; it reads the `frames` sidecar where the
 images came from `polarface frames` (their EXIF is gone) and the files' own EXIF otherwise.
@@ -21,7 +22,7 @@ from __future__ import annotations
 
 import struct
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -126,7 +127,8 @@ def read_exposure(path: str | Path) -> PhotoExposure:
         def tag(t):
             return _number(sub.get(t, exif.get(t)))
 
-        orientation = int(exif.get(TAG_ORIENTATION, 1) or 1)
+        # pillow-heif hands over a HEIC's EXIF with the orientation reset to 1, the file's value kept here
+        orientation = int(im.info.get("original_orientation") or exif.get(TAG_ORIENTATION, 1) or 1)
         return PhotoExposure(tag(TAG_EXPOSURE_TIME), tag(TAG_ISO), tag(TAG_F_NUMBER),
                              orientation if 1 <= orientation <= 8 else 1)
 
@@ -144,18 +146,34 @@ def normalize_exposures(values: list[float | None], names: list[str]) -> list[fl
     return [v / ref if v is not None else 1.0 for v in values]
 
 
+def exposures_of(found: list[PhotoExposure], names: list[str]) -> list[float]:
+    """Relative exposures of a set of frames' EXIF tags. Where some frames with an exposure time and ISO
+    carry an f-number and others do not, the f-number is left out for all of them (H = t * ISO: a
+    phone's aperture is fixed, and dividing only some frames by N^2 would put them N^2 off the
+    others), with one warning."""
+    timed = [(e, n) for e, n in zip(found, names) if e.value is not None]
+    lacking = [n for e, n in timed if not e.f_number]
+    if lacking and len(lacking) < len(timed):
+        warnings.warn(f"{lacking[0]}" + (f" and {len(lacking) - 1} other frame(s)" if len(lacking) > 1 else "")
+                      + f": no EXIF f-number, while {len(timed) - len(lacking)} frame(s) have one: exposures from "
+                      "exposure time and ISO only, the f-number left out for every frame (a phone's aperture "
+                      "is fixed)", stacklevel=2)
+        found = [replace(e, f_number=None) for e in found]
+    return normalize_exposures([e.value for e in found], names)
+
+
+def _from_sidecar(entry: dict) -> PhotoExposure:
+    return PhotoExposure(_number(entry.get("exposure_time")), _number(entry.get("iso")), _number(entry.get("f_number")))
+
+
 def relative_exposures(image_paths: list[str | Path]) -> list[float]:
     """The relative `exposure` of each image of a capture, normalized over the whole list (so cross
-    and parallel frames from separate folders stay comparable): from the `frames` sidecar where the
-    image came from `polarface frames`, else from the image's own EXIF."""
+    and parallel frames from separate folders stay comparable): from the tags the `frames` sidecar
+    recorded where the image came from `polarface frames`, else from the image's own EXIF."""
     from polarface.ingest.frames_sidecar import sidecar_entry
 
-    values: list[float | None] = []
+    found = []
     for p in image_paths:
         entry = sidecar_entry(p)
-        if entry is not None:
-            v = entry.get("exposure_value")
-            values.append(float(v) if isinstance(v, (int, float)) and v > 0 else None)
-        else:
-            values.append(read_exposure(p).value)
-    return normalize_exposures(values, [str(p) for p in image_paths])
+        found.append(_from_sidecar(entry) if entry is not None else read_exposure(p))
+    return exposures_of(found, [str(p) for p in image_paths])
