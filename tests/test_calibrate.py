@@ -117,6 +117,31 @@ def test_cli_color_apply_writes_a_copy(chart_dir, tmp_path, capsys):
     assert "no ColorChecker" in capsys.readouterr().err
 
 
+def test_color_photo_without_chart_left_out_table_aligned_apply_checked_first(chart_dir, tmp_path, capsys,
+                                                                              monkeypatch):
+    """Of several photos, one where no chart is found is left out and reported (the others fit); the
+    per-patch table lines up for the long neutral names; --apply without a destination is refused
+    before any chart is looked for."""
+    import polarface.calibrate.color_chart as color_chart
+
+    fit = calibrate_color([chart_dir / "front.png", chart_dir / "none.png"], corners=[FRONT, FRONT])
+    assert len(fit.samples) == 1 and fit.delta_e_after.mean() < 1.0
+    assert [p for p, _ in fit.skipped] == [str(chart_dir / "none.png")] and "not a ColorChecker" in fit.skipped[0][1]
+    assert fit.to_json()["skipped"][0]["image"] == str(chart_dir / "none.png")
+    corners = [f"{x:.0f},{y:.0f}" for x, y in FRONT]
+    assert main(["calibrate", "color", str(chart_dir / "front.png"), "--corners", *corners]) == 0
+    rows = [ln for ln in capsys.readouterr().out.splitlines() if "ΔE2000" in ln and "->" in ln]
+    assert len(rows) == 24 and len({ln.index("ΔE2000") for ln in rows}) == 1, rows
+    cap = _tiny_capture(tmp_path / "cap", np.full((36, 64, 3), 0.5, np.float32))
+
+    def no_detection(*args, **kwargs):
+        raise AssertionError("the chart was looked for before --apply was checked")
+
+    monkeypatch.setattr(color_chart, "find_chart", no_detection)
+    assert main(["calibrate", "color", str(chart_dir / "front.png"), "--apply", str(cap)]) == 2
+    assert "--apply-out" in capsys.readouterr().err
+
+
 # --- flash attenuation -------------------------------------------------------------------------------
 
 def _camera(w=384, h=216) -> Intrinsics:

@@ -52,6 +52,7 @@ class ChartFit:
     delta_e_before: np.ndarray  # (photos, 24): camera RGB (exposure-scaled) vs reference
     delta_e_after: np.ndarray  # (photos, 24)
     used: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # (photos, 24) patches in the fit
+    skipped: list[tuple[str, str]] = field(default_factory=list)  # (photo, why) where no chart was found
 
     def to_json(self) -> dict:
         from polarface.calibrate.reference import patch_names
@@ -69,6 +70,7 @@ class ChartFit:
                                      "delta_e2000_after": round(float(a), 3), "clipped": bool(c)}
                                     for n, b, a, c in zip(names, db, da, s.clipped)]}
                        for s, db, da in zip(self.samples, self.delta_e_before, self.delta_e_after)],
+            "skipped": [{"image": p, "reason": why} for p, why in self.skipped],
         }
 
 
@@ -305,9 +307,21 @@ def find_chart(path: str | Path, *, corners: np.ndarray | None = None, color_spa
 
 def calibrate_color(paths: list[str | Path], *, corners: list[np.ndarray | None] | None = None,
                     color_space: str = "srgb") -> ChartFit:
-    """Fit the capture's colour correction to the ColorChecker in each photo."""
+    """Fit the capture's colour correction to the ColorChecker in each photo. Of several photos, those
+    where no chart is found are left out (`ChartFit.skipped`, with the reason); none found, or a
+    single photo without one, is the `InputError` of the first."""
     corners = corners or [None] * len(paths)
-    samples = [find_chart(p, corners=c, color_space=color_space) for p, c in zip(paths, corners)]
+    samples, skipped, first = [], [], None
+    for p, c in zip(paths, corners):
+        try:
+            samples.append(find_chart(p, corners=c, color_space=color_space))
+        except InputError as e:
+            if len(paths) == 1:
+                raise
+            first = first or e
+            skipped.append((str(p), e.detail))
+    if not samples:
+        raise first
     a, used = fit_affine(samples)
     before, after = evaluate(a, samples)
-    return ChartFit(a, samples, before, after, used)
+    return ChartFit(a, samples, before, after, used, skipped)

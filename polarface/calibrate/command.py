@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,21 +25,27 @@ def _floats(text: str, n: int | None, what: str) -> list[float]:
     return v
 
 
-def manifest_copy(capture: Path, out_json: Path | None, in_place: bool, edit) -> Path:
-    """Apply `edit(manifest dict, rel)` to CAPTURE's capture.json and write it to OUT_JSON (relative
-    paths rewritten to stay valid from there) or, with in_place, over the original (a backup
-    capture.json.bak is kept). `rel(path)` gives a path as the written manifest must name it."""
+def apply_target(capture: Path, out_json: Path | None, in_place: bool) -> tuple[Path, Path]:
+    """(CAPTURE's capture.json, the manifest to write) for --apply, checked before any work is done."""
     src = capture / "capture.json" if capture.is_dir() else capture
     if not src.is_file():
         raise InputError(src, "capture manifest not found", key="--apply", expected="a capture folder or capture.json")
     if (out_json is None) == (not in_place):
         raise InputError(src, "--apply needs exactly one of --apply-out FILE (a new manifest) or --in-place",
                          key="--apply", expected="where to write the calibrated manifest")
-    m = json.loads(src.read_text())
     dest = src if in_place else Path(out_json)
     if not in_place and dest.resolve() == src.resolve():
         raise InputError(dest, "--apply-out is the capture's own manifest", key="--apply-out",
                          expected="a new file (or --in-place to overwrite it on purpose)")
+    return src, dest
+
+
+def manifest_copy(capture: Path, out_json: Path | None, in_place: bool, edit) -> Path:
+    """Apply `edit(manifest dict, rel)` to CAPTURE's capture.json and write it to OUT_JSON (relative
+    paths rewritten to stay valid from there) or, with in_place, over the original (a backup
+    capture.json.bak is kept). `rel(path)` gives a path as the written manifest must name it."""
+    src, dest = apply_target(capture, out_json, in_place)
+    m = json.loads(src.read_text())
     base = dest.parent.resolve()
 
     def rel(p: str | Path) -> str:
@@ -73,13 +80,19 @@ def cmd_color(a) -> None:
         corners = [np.array([_floats(c, 2, "--corners") for c in a.corners])]
         if len(corners[0]) != 4:
             raise InputError("--corners", f"{len(corners[0])} points given", expected="4 points x,y")
+    if a.apply:
+        apply_target(a.apply, a.apply_out, a.in_place)  # refused before the detection, not after
     fit = calibrate_color(a.images, corners=corners, color_space=a.color_space)
     names = patch_names()
+    width = max(map(len, names))
     for s, before, after in zip(fit.samples, fit.delta_e_before, fit.delta_e_after):
         print(f"{s.path}: chart found ({s.detector}), corners {np.round(s.corners).astype(int).tolist()}")
         for n, b, af, c in zip(names, before, after, s.clipped):
-            print(f"  {n:<15} ΔE2000 {b:6.2f} -> {af:5.2f}{'  (clipped, not fitted)' if c else ''}")
-    print(f"mean ΔE2000: {fit.delta_e_before.mean():.2f} before, {fit.delta_e_after.mean():.2f} after")
+            print(f"  {n:<{width}} ΔE2000 {b:6.2f} -> {af:5.2f}{'  (clipped, not fitted)' if c else ''}")
+    for path, why in fit.skipped:
+        print(f"polarface: warning: {path}: left out: {why}", file=sys.stderr)
+    print(f"mean ΔE2000: {fit.delta_e_before.mean():.2f} before, {fit.delta_e_after.mean():.2f} after"
+          + (f" ({len(fit.samples)} of {len(a.images)} photos)" if fit.skipped else ""))
     print("color_correction:", json.dumps(np.round(fit.matrix, 6).tolist()))
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
@@ -148,6 +161,8 @@ def cmd_flash(a) -> None:
         raise InputError(a.out, f"'{a.out.suffix}' is not .exr", key="--out",
                          expected="an .exr file (the map is written as a one-channel float EXR)")
     _check_hfov(a)  # before any photo is read
+    if a.apply:
+        apply_target(a.apply, a.apply_out, a.in_place)
     photos, size = [], None
     for p in a.images:
         lin, enc = linear_photo(p, a.color_space)
