@@ -271,6 +271,8 @@ def test_heic_exif_orientation_and_mixed_f_numbers(tmp_path):
     only.write_bytes(data.replace(old, new))
     assert b"irot" not in only.read_bytes() and b"irot" in (src / "irot.heic").read_bytes()
     assert read_exposure(only).orientation == 6 and read_exposure(src / "irot.heic").orientation == 6
+    for heic in (only, src / "irot.heic"):  # the header check (a manifest's w, h) sees the upright size too
+        assert np.abs(read_image(heic, expected_size=(80, 60)).pixels - up).mean() < 0.03
     _jpeg_with_exif(src / "a.jpg", up, 1 / 60, 100, 1.8)
     _jpeg_with_exif(src / "b.jpg", up, 1 / 30, 100)  # no FNumber tag: twice a's light at a fixed aperture
     with warnings.catch_warnings(record=True) as caught:

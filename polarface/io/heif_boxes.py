@@ -62,3 +62,12 @@ def has_transform(path: str | Path) -> bool:
                 if k2 == b"ipco" and any(k3 in TRANSFORM_BOXES for k3, _, _ in _boxes(meta, a2, b2)):
                     return True
     return False
+
+
+def orientation_to_apply(path: Path, exif_orientation) -> int:
+    """The EXIF orientation still to apply to a decoded HEIC/HEIF: libheif has applied the file's own
+    rotation/mirror (`irot`/`imir`) if it has one (pillow-heif then resets the EXIF tag to 1 and keeps
+    the file's value as info['original_orientation']); a file without them decodes as stored, so its
+    EXIF orientation (`exif_orientation`, the file's value) is applied here."""
+    o = int(exif_orientation or 1)
+    return o if 1 < o <= 8 and not has_transform(path) else 1

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from polarface.errors import InputError
+from polarface.io.heif_boxes import orientation_to_apply
 
 MAX_IMAGE_SIDE = 32768  # pixels, either side
 MAX_IMAGE_PIXELS = 1 << 28  # width x height (268 M; a 16384 x 16384 texture; float32 RGB: 3 GiB decoded)
@@ -57,6 +58,8 @@ def _pillow_header(path: Path, heif: bool) -> ImageHeader | None:
                     orientation = im.getexif().get(0x0112, 1)
                 except Exception:  # noqa: BLE001  # a broken EXIF block: the decoder decides
                     orientation = 1
+                if heif:  # libheif turns the image by its irot/imir; one with neither is turned by EXIF
+                    orientation = orientation_to_apply(path, im.info.get("original_orientation"))
     except PILImage.DecompressionBombError as exc:
         raise InputError(path, f"image is too large to decode ({exc})",
                          expected=f"at most {MAX_IMAGE_PIXELS} pixels") from None

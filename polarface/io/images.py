@@ -21,6 +21,7 @@ import numpy as np
 
 from polarface.errors import InputError
 from polarface.io.atomic import atomic_path, write_bytes_atomic
+from polarface.io.heif_boxes import orientation_to_apply
 from polarface.io.image_header import check_image_header
 
 PNG_SUFFIXES = (".png",)
@@ -183,17 +184,6 @@ def _register_heif(path: Path) -> None:
     pillow_heif.register_heif_opener()
 
 
-def heif_orientation_to_apply(path: Path, exif_orientation) -> int:
-    """The EXIF orientation still to apply to a decoded HEIC/HEIF: libheif has applied the file's own
-    rotation/mirror (`irot`/`imir`) if it has one (pillow-heif then resets the EXIF tag to 1 and keeps
-    the file's value as info['original_orientation']); a file without them decodes as stored, so its
-    EXIF orientation (`exif_orientation`, the file's value) is applied here."""
-    from polarface.io.heif_boxes import has_transform
-
-    o = int(exif_orientation or 1)
-    return o if 1 < o <= 8 and not has_transform(path) else 1
-
-
 def _read_heif_deep(path: Path) -> Image | None:
     """A 10/12-bit HEIC as 16-bit (pillow-heif scales the samples to 16 bits; libheif has applied the
     file's rotation and mirror), or None for an 8-bit one (read through Pillow like a JPEG)."""
@@ -209,7 +199,7 @@ def _read_heif_deep(path: Path) -> Image | None:
     if arr.dtype != np.uint16:
         return None
     pixels = np.ascontiguousarray(_as_hwc(arr), dtype=np.float32) / np.float32(65535.0)
-    pixels = apply_exif_orientation(pixels, heif_orientation_to_apply(path, pillow_heif.set_orientation(dict(hf.info))))
+    pixels = apply_exif_orientation(pixels, orientation_to_apply(path, pillow_heif.set_orientation(dict(hf.info))))
     return Image(pixels=pixels, is_float=False, bit_depth=16, path=str(path))
 
 
@@ -227,7 +217,7 @@ def _read_pillow(path: Path, heif: bool) -> Image:
     try:
         with PILImage.open(path) as im:
             im.load()
-            heif_turn = heif_orientation_to_apply(path, im.info.get("original_orientation")) if heif else 1
+            heif_turn = orientation_to_apply(path, im.info.get("original_orientation")) if heif else 1
             im = ImageOps.exif_transpose(im)
             bits = 16 if im.mode in ("I;16", "I;16B", "I;16L", "I") else 8
             if im.mode in ("L", "RGB", "RGBA"):
