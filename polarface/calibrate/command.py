@@ -154,9 +154,10 @@ def cmd_flash(a) -> None:
                         per_photo(a.pitch, "--pitch", 0.0))
     if dist[0] is None:
         raise InputError("--distance", "missing", expected="the target's distance in metres (one, or one per photo)")
-    if not all(np.isfinite(d) and d > 0 for d in dist):
-        raise InputError("--distance", f"{' '.join(f'{d:g}' for d in a.distance)} is not a distance in front of "
-                         "the camera", expected="metres > 0 (one, or one per photo)")
+    bad = [d for d in dist if not (np.isfinite(d) and d > 0)]
+    if bad:
+        raise InputError("--distance", f"{bad[0]:g} is not a distance in front of the camera",
+                         expected="metres > 0 (one, or one per photo)")
     if a.out.suffix.lower() != ".exr":
         raise InputError(a.out, f"'{a.out.suffix}' is not .exr", key="--out",
                          expected="an .exr file (the map is written as a one-channel float EXR)")

@@ -38,7 +38,7 @@ def _common(p: argparse.ArgumentParser, images: bool) -> None:
 def _options(a):
     from polarface.ingest.common import ImportOptions
 
-    return ImportOptions(mesh=a.mesh, out=a.out, cross=tuple(a.cross or ()), parallel=tuple(a.parallel or ()), video=a.video,
+    return ImportOptions(mesh=a.mesh, out=a.out, cross=a.cross, parallel=a.parallel, video=a.video,
                          val_every=a.val_every, copy=a.copy, skip_unpolarized=a.skip_unpolarized)
 
 

@@ -61,6 +61,11 @@ class ImportOptions:
     copy: bool = False
     skip_unpolarized: bool = False
 
+    def __post_init__(self) -> None:
+        for k in ("cross", "parallel"):  # one pattern given as a string is one pattern, not its characters
+            v = getattr(self, k)
+            object.__setattr__(self, k, (v,) if isinstance(v, str) else tuple(v or ()))
+
 
 def warn(message: str) -> None:
     """A warning for the user (the command prints it as one line)."""
