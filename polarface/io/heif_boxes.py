@@ -39,12 +39,10 @@ def _meta(path: Path) -> bytes | None:
             got = 8
             if size == 1:
                 size, got = struct.unpack(">Q", fh.read(8))[0], 16
-            if kind == b"meta":
-                if size == 0 or size - got > MAX_META_BYTES:
-                    return None
-                return fh.read(size - got)[4:]
-            if size == 0 or size < got:
+            if size < got:  # 0 (to the end of the file) or broken: no meta box we can use
                 return None
+            if kind == b"meta":
+                return fh.read(size - got)[4:] if size - got <= MAX_META_BYTES else None
             fh.seek(size - got, 1)
 
 
