@@ -287,7 +287,8 @@ def test_heic_exif_orientation_and_mixed_f_numbers(tmp_path):
         assert by[name]["exif_orientation"] == 6
     assert by["b.png"]["exposure"] / by["a.png"]["exposure"] == pytest.approx(2.0, rel=1e-6)
     assert via_exif[1] / via_exif[0] == pytest.approx(2.0, rel=1e-6)
-    via_sidecar = relative_exposures([tmp_path / "frames" / "a.png", tmp_path / "frames" / "b.png"])
+    with pytest.warns(UserWarning, match="no EXIF f-number"):
+        via_sidecar = relative_exposures([tmp_path / "frames" / "a.png", tmp_path / "frames" / "b.png"])
     assert via_sidecar == pytest.approx(via_exif, rel=1e-9)
 
 
