@@ -48,3 +48,23 @@ class OutputError(OSError):
 
     def __str__(self) -> str:
         return f"{self.file}: {self.detail}"
+
+
+def require_optional(module: str, extra: str, purpose: str, *, package: str | None = None,
+                     install: str | None = None):
+    """Import the optional dependency ``module`` for ``purpose`` (e.g. "polarface export --format usd"), or
+    raise one InputError naming the package and how to install it, e.g. "polarface export --format usd:
+    needs usd-core (module pxr), which is not installed: pip install 'polarface[export]'".
+    ``package``: the distribution's name where it differs from the module's; ``install``: the command
+    where an extra cannot install it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        name = package or module
+        what = name if name == module else f"{name} (module {module})"
+        missing = (e.name or module).split(".")[0]
+        why = "is not installed" if missing == module.split(".")[0] else f"needs {missing}, which is not installed"
+        how = install or f"pip install 'polarface[{extra}]'"
+        raise InputError(purpose, f"needs {what}, which {why}: {how}") from None

@@ -82,13 +82,13 @@ def test_a_lock_left_on_another_host_is_released_only_when_its_owner_is_gone(cap
 
 
 def test_without_ray_the_error_names_the_extra(monkeypatch, captures, tmp_path):
-    from polarface.failures import Failure
+    from polarface.errors import InputError
     from polarface.jobs.batch import run_batch
 
     monkeypatch.setitem(sys.modules, "ray", None)
-    with pytest.raises(Failure) as e:
+    with pytest.raises(InputError) as e:  # the CLI's case: tests/test_optional_dependencies.py
         run_batch([str(captures / "a")], tmp_path / "runs")
-    assert "Ray" in e.value.line() and "pip install 'polarface[batch]'" in e.value.line()
+    assert "needs ray" in str(e.value) and "pip install 'polarface[batch]'" in str(e.value)
 
 
 # ----------------------------------------------------------------------------------- on Ray

@@ -22,7 +22,7 @@ import numpy as np
 
 from polarface.calibrate.reference import COLS, ROWS, SCALE_PATCHES, delta_e2000, reference_linear_rgb
 from polarface.capture.frame_images import decode_colour
-from polarface.errors import InputError
+from polarface.errors import InputError, require_optional
 from polarface.io.colour import linear_to_srgb
 from polarface.io.images import read_image
 
@@ -230,11 +230,11 @@ def detect_corners(encoded: np.ndarray, path: str) -> list[np.ndarray]:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        try:
-            from colour_checker_detection import segmenter_default
-        except ImportError:
-            raise InputError("colour-checker-detection", "not installed (chart detection)",
-                             expected="pip install --no-deps colour-checker-detection, or --corners") from None
+        segmenter_default = require_optional(
+            "colour_checker_detection", "calibrate", "polarface calibrate color (chart detection)",
+            package="colour-checker-detection",
+            install="pip install --no-deps colour-checker-detection==0.2.3 (see README), or give --corners",
+        ).segmenter_default
 
         h, w = encoded.shape[:2]
         data = segmenter_default(np.clip(encoded, 0, 1).astype(np.float32), apply_cctf_encoding=False,

@@ -16,7 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from polarface.errors import InputError
+from polarface.errors import require_optional
 
 CHART = "ColorChecker24 - After November 2014"
 ROWS, COLS = 4, 6
@@ -27,12 +27,7 @@ SCALE_PATCHES = (19, 20, 21, 22)  # neutral 8, 6.5, 5, 3.5: the exposure referen
 def _colour():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        try:
-            import colour
-        except ImportError:
-            raise InputError("colour-science", "not installed", expected="pip install 'polarface[calibrate]'") from None
-
-    return colour
+        return require_optional("colour", "calibrate", "polarface calibrate color", package="colour-science")
 
 
 @lru_cache(maxsize=1)

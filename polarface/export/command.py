@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from polarface.errors import InputError
+from polarface.errors import InputError, require_optional
 
 SUFFIXES = {"glb": (".glb",), "gltf": (".gltf",), "usd": (".usd", ".usda", ".usdc"), "obj": (".obj",)}
 
@@ -27,6 +27,8 @@ def export_run(run_dir: Path, fmt: str, out: Path, resolution: int = 0, sss: boo
     run_dir = Path(run_dir).resolve()
     if out.resolve().parent == run_dir or run_dir in out.resolve().parents:
         raise InputError(out, "would write into the run directory", expected="a path outside RUN_DIR")
+    if fmt == "usd":  # before reading the run: the one optional dependency of the export
+        require_optional("pxr", "export", "polarface export --format usd", package="usd-core")
     from polarface.export.maps import load_asset
 
     asset = load_asset(run_dir, resolution=resolution, sss=sss)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from polarface.capture.cameras import c2w_opencv_to_opengl
-from polarface.errors import InputError
+from polarface.errors import InputError, require_optional
 from polarface.ingest.common import (
     ImportOptions,
     ToolCamera,
@@ -34,11 +34,7 @@ MODELS = {
 
 
 def _pycolmap():
-    try:
-        import pycolmap
-    except ImportError as e:  # pragma: no cover - a dependency
-        raise InputError("pycolmap", "is not installed", expected="pip install pycolmap") from e
-    return pycolmap
+    return require_optional("pycolmap", "colmap", "polarface import colmap")
 
 
 def model_files(model_dir: Path) -> str:

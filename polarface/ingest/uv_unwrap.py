@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from polarface.errors import InputError
+from polarface.errors import InputError, require_optional
 from polarface.io.meshes import RawMesh
 
 DEFAULT_TEXTURE_SIZE = 4096
@@ -55,6 +55,7 @@ def _surface_area(positions: np.ndarray, faces: np.ndarray) -> float:
 
 
 def _run_worker(path: str, positions, faces, texels_per_unit: float, padding: int, time_limit: float) -> dict:
+    require_optional("xatlas", "capture", "polarface uv")  # here, or the worker's failure would blame the mesh
     with tempfile.TemporaryDirectory(prefix="polarface-uv-") as tmp:
         src, dst = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
         np.savez(src, positions=positions, faces=faces, texels_per_unit=texels_per_unit, padding=padding)

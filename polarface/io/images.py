@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from polarface.errors import InputError
+from polarface.errors import InputError, require_optional
 from polarface.io.atomic import atomic_path, write_bytes_atomic
 from polarface.io.image_header import check_image_header
 
@@ -153,11 +153,7 @@ def _read_dng(path: Path) -> Image:
     """Demosaic a DNG with rawpy (LibRaw): linear (gamma 1), camera white balance, no auto brightening,
     16-bit, sRGB primaries, the file's orientation applied; returned as linear [0, 1] floats
     (1 = the file's white level)."""
-    try:
-        import rawpy
-    except ImportError:
-        raise InputError(path, "reading DNG raw photos needs the optional 'rawpy' package; install polarface[capture]",
-                         expected="rawpy installed") from None
+    rawpy = require_optional("rawpy", "capture", f"{path}: reading a DNG raw photo")
     try:
         with rawpy.imread(str(path)) as raw:
             # adjust_maximum_thr=0: scale by the file's white level, not by this photo's brightest
@@ -172,15 +168,8 @@ def _read_dng(path: Path) -> Image:
 
 def _register_heif(path: Path) -> None:
     """Register the pillow_heif opener, or explain how to install it."""
-    try:
-        import pillow_heif
-    except ImportError:
-        raise InputError(
-            path,
-            "reading HEIC/HEIF images needs the optional 'pillow-heif' package; install polarface[heic]",
-            expected="pillow-heif installed",
-        ) from None
-    pillow_heif.register_heif_opener()
+    require_optional("pillow_heif", "capture", f"{path}: reading a HEIC/HEIF photo",
+                     package="pillow-heif").register_heif_opener()
 
 
 def _read_heif_deep(path: Path) -> Image | None:

@@ -31,7 +31,7 @@ import uuid
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from polarface.errors import InputError
+from polarface.errors import InputError, require_optional
 from polarface.failures import Failure
 from polarface.io import run_state
 from polarface.io.atomic import write_json_atomic
@@ -48,12 +48,7 @@ TERMINAL = ("done", "failed", "stopped")
 
 
 def _ray():
-    try:
-        import ray
-    except ModuleNotFoundError:
-        raise Failure("polarface batch needs Ray, which is not installed",
-                      "pip install 'polarface[batch]' (or pip install ray)") from None
-    return ray
+    return require_optional("ray", "batch", "polarface batch")
 
 
 # ------------------------------------------------------------------------------------------ captures
