@@ -308,3 +308,43 @@ def test_resume_takes_the_interrupted_runs_auto_choices(synthetic_tiny_capture, 
     assert re.search(r"resolution +128 \(from the interrupted run\)", out), out
     # begun with adam (before --solver auto was the default): it continues with adam, no choice to make
     assert not re.search(r"^ +solver ", out, re.M), out
+
+
+def _subcommand_help(name: str) -> str:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return " ".join(sub.choices[name].format_help().split())  # argparse's line wrapping undone
+
+
+def test_synth_help_says_what_the_tiny_preset_writes(synthetic_tiny_capture):
+    """`synth --help`'s counts are the frames the tiny capture's capture.json lists, per polarization."""
+    frames = json.loads((synthetic_tiny_capture / "capture.json").read_text())["frames"]
+    for pol in ("cross", "parallel"):
+        mine = [f for f in frames if f["polarization"] == pol]
+        photos = [f for f in mine if f["kind"] == "photo"]
+        video = [f for f in mine if f["kind"] == "video"]
+        held = sum(f["split"] == "val" for f in mine)
+        text = _subcommand_help("synth")
+        w, h = photos[0]["w"], photos[0]["h"]
+        vw, vh = video[0]["w"], video[0]["h"]
+        assert (f"tiny: {len(photos)} photos {w}x{h} ({held} held out) + {len(video)} video frames {vw}x{vh} "
+                "per polarization") in text, text
+
+
+def test_an_explicit_resolution_the_capture_cannot_fill_is_refused(synthetic_tiny_capture, tmp_path, capsys):
+    """--resolution 3000 on the tiny capture: its finest level would keep no record, so it is refused before
+    any work, in one line naming the resolution --resolution auto picks, which runs."""
+    from polarface.jobs.plan import REFUSE_KEPT_FRACTION, make_plan
+
+    cap = load_capture(synthetic_tiny_capture)
+    steps = make_plan(cap, tmp_path / "x", resolution=3000).steps
+    assert any(s.levels[-1].records < REFUSE_KEPT_FRACTION * s.records for s in steps)  # why it is refused
+    auto = make_plan(cap, tmp_path / "x").cfg.resolution
+    run = tmp_path / "run"
+    assert main(["reconstruct", str(synthetic_tiny_capture), "--out", str(run), "--resolution", "3000",
+                 "--dry-run"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--resolution: 3000" in err and f"--resolution {auto}," in err, err
+    assert not run.exists()
+    assert main(["reconstruct", str(synthetic_tiny_capture), "--out", str(run), "--resolution", str(auto),
+                 "--dry-run"]) == 0

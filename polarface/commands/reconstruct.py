@@ -63,7 +63,7 @@ def run(a) -> None:
     from polarface.failures import Failure, append_trace, explain
     from polarface.geometry.capture_geometry import load_capture
     from polarface.geometry.capture_records import cast_workers
-    from polarface.jobs.plan import format_plan, make_plan, memory_alternatives, span
+    from polarface.jobs.plan import check_asked_resolution, format_plan, make_plan, memory_alternatives, span
     from polarface.jobs.reconstruct import check_run_dir, reconstruct
 
     overrides = {"seed": a.seed, "backend": a.backend, "fit_exposure": a.fit_exposure, "solver": a.solver}
@@ -104,6 +104,8 @@ def run(a) -> None:
     preset, resolution, overrides["solver"] = _saved_choices(a)
     capture = load_capture(a.capture, allow_outside_paths=a.allow_outside_paths)
     plan = make_plan(capture, a.out, preset=preset, resolution=resolution, device=a.device, overrides=overrides)
+    if resolution != "auto" and resolution == a.resolution:  # asked for now (a resumed run keeps its own)
+        check_asked_resolution(plan)
     if preset != a.preset or resolution != a.resolution:
         plan = _mark_resumed(plan, a)
     text = format_plan(plan)

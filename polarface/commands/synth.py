@@ -24,10 +24,11 @@ def add_parser(subparsers) -> None:
                     "UVs, cross- and parallel-polarized flash frames rendered from known textures, and those "
                     "textures as a run directory in OUT/ground_truth/.")
     s.add_argument("out", type=Path, metavar="OUT", help="capture folder to write (created; must not hold a capture)")
-    s.add_argument("--preset", choices=("tiny", "small", "paper"), default="tiny",
-                   help="size: tiny (16+16 frames of 384x216 / 192x108 px per polarization, 256² textures, seconds), "
-                        "small (16 photos 1280x720 + 48 video 640x360, 1024²), paper (35 photos 3840x2160 + 210 video "
-                        "1920x1080, 4096², many GB) (default: tiny)")
+    from polarface.jobs.synth.presets import PRESETS
+
+    s.add_argument("--preset", choices=tuple(PRESETS), default="tiny",
+                   help="size: " + "; ".join(f"{name}: {p.describe()}" for name, p in PRESETS.items())
+                        + " (default: tiny)")
     s.add_argument("--seed", type=int, default=0, help="random seed of the camera path and noise (default: 0)")
     s.add_argument("--noise", action="store_true", help="add signal-dependent sensor noise (default: noise-free)")
     s.add_argument("--bits", type=int, choices=(8, 16), default=16, help="PNG bit depth, bits per channel (default: 16)")

@@ -17,6 +17,7 @@ import torch
 
 from polarface.config import PRESETS, FitConfig, make_config
 from polarface.device import choose_device
+from polarface.errors import InputError
 from polarface.geometry.capture_geometry import Capture
 from polarface.geometry.survey import FrameSurvey, survey_frames
 from polarface.jobs import cost_model
@@ -31,6 +32,9 @@ CPU_PRESET = "fast"  # --preset auto without a GPU
 GPU_PRESET = "paper"  # --preset auto on a CUDA device
 MIN_KEPT_FRACTION = 0.10  # --resolution auto: a level is supported when this share of a step's records ...
 # ... and at least batch_frames frames (or all, if fewer) keep a weight (l < 1) there
+#: an explicit --resolution is refused when the finest level of a step keeps less than this share of its
+#: records: the fit there has next to nothing to go on (hours and GBs for a texture upsampled from below)
+REFUSE_KEPT_FRACTION = 0.01
 MEMORY_HEADROOM = 0.9  # refuse when the estimate exceeds this share of the free memory
 CHUNK_STEP = 16384  # the memory lever's batch chunks: a multiple of this many records, at least one
 
@@ -214,11 +218,7 @@ def choose_resolution(capture: Capture, cfg: FitConfig, surveys: dict[int, Frame
     for r in cands:
         steps = steps_for(capture, replace(cfg, resolution=r), surveys)
         if supported(steps, cfg.schedule.batch_frames):
-            finer, up = None, r * 2
-            while up <= 16384:
-                if not supported(steps_for(capture, replace(cfg, resolution=up), surveys), cfg.schedule.batch_frames):
-                    break
-                finer, up = up, up * 2
+            finer = _finest_above(capture, cfg, surveys, r)
             why = f"auto: the capture's pixel footprints support it ({_share(steps, r)})"
             if r < top:
                 coarser = steps_for(capture, replace(cfg, resolution=r * 2), surveys)
@@ -232,6 +232,31 @@ def choose_resolution(capture: Capture, cfg: FitConfig, surveys: dict[int, Frame
     return r, (f"auto: no level from {top} down to {r} keeps {100 * MIN_KEPT_FRACTION:.0f} % of the records "
                f"({_share(steps_for(capture, replace(cfg, resolution=r), surveys), r)}); the frames see the mesh "
                f"from too far for a finer texture")
+
+
+def _finest_above(capture: Capture, cfg: FitConfig, surveys: dict[int, FrameSurvey], r: int) -> int | None:
+    """The finest of 2r, 4r ... (up to 16384) the footprints support, each level below it too; None if not 2r."""
+    finer, up = None, r * 2
+    while up <= 16384 and supported(steps_for(capture, replace(cfg, resolution=up), surveys), cfg.schedule.batch_frames):
+        finer, up = up, up * 2
+    return finer
+
+
+def check_asked_resolution(plan: Plan) -> None:
+    """An explicit --resolution whose finest level keeps fewer than REFUSE_KEPT_FRACTION of a step's records:
+    one InputError saying what the capture supports (the preset's resolution, /2 ... or x2 ..., as auto)."""
+    r = plan.cfg.resolution
+    if all(s.records <= 0 or s.levels[-1].records >= REFUSE_KEPT_FRACTION * s.records for s in plan.steps):
+        return
+    base = replace(plan.cfg, resolution=PRESETS[plan.cfg.preset].resolution)
+    best, _ = choose_resolution(plan.capture, base, plan.surveys)
+    if supported(steps_for(plan.capture, replace(base, resolution=best), plan.surveys), base.schedule.batch_frames):
+        best = _finest_above(plan.capture, base, plan.surveys, best) or best
+        hint = f"--resolution {best}, the finest this capture supports, or auto"
+    else:
+        hint = f"--resolution auto ({best}; no level keeps {100 * MIN_KEPT_FRACTION:.0f} % of the records)"
+    raise InputError("--resolution", f"{r} is finer than the frames can fill ({_share(plan.steps, r)}; "
+                     f"under {100 * REFUSE_KEPT_FRACTION:.0f} %)", expected=hint)
 
 
 def solver_auto(capture: Capture, cfg: FitConfig, steps, surveys: dict[int, FrameSurvey], device: str,

@@ -9,7 +9,6 @@ through the inverse of the capture's colour correction, and quantized.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +19,7 @@ from polarface.io.colour import linear_to_srgb
 from polarface.io.images import write_exr, write_png
 from polarface.io.meshes import write_obj
 from polarface.jobs.synth.head import head_mesh
+from polarface.jobs.synth.presets import PRESETS, SynthPreset  # noqa: F401 - re-exported (tests, benchmarks)
 from polarface.jobs.synth.skin import skin_textures
 from polarface.jobs.synth.trajectory import Shot, sweep
 from polarface.progress import progress as progress_bar
@@ -32,26 +32,6 @@ from polarface.rundir import (
     write_mesh,
     write_textures,
 )
-
-
-@dataclass(frozen=True)
-class SynthPreset:
-    name: str
-    texture_resolution: int
-    mesh_resolution: int
-    photos: int  # per polarization
-    videos: int  # per polarization
-    photo_size: tuple[int, int]
-    video_size: tuple[int, int]
-    val_views: int  # co-located held-out views per polarization
-    novel_light_views: int  # held-out views per polarization lit from away from the camera
-
-
-PRESETS = {
-    "tiny": SynthPreset("tiny", 256, 64, 16, 16, (384, 216), (192, 108), 2, 1),
-    "small": SynthPreset("small", 1024, 128, 16, 48, (1280, 720), (640, 360), 3, 1),
-    "paper": SynthPreset("paper", 4096, 256, 35, 210, (3840, 2160), (1920, 1080), 3, 2),
-}
 
 GT_MATERIAL = dict(roughness_blend=0.4, diffuse_scale_parallel=(0.93, 0.96, 1.0), light_intensity=10.0)
 COLOR_CORRECTION = np.array([[1.04, 0.02, 0.0, 0.0], [0.01, 1.0, 0.01, 0.0], [0.0, 0.03, 0.95, 0.0]])
