@@ -248,6 +248,23 @@ def test_obj_mtl_reference_the_maps_and_state_colour_spaces(exports):
     assert "# " + note.splitlines()[1] in mtl
 
 
+def test_export_says_what_blender_needs(exports, tmp_path, capsys):
+    """One line after the export where Blender would read the file wrongly (tests/test_export_blender.py
+    measures both): the default glTF form loses the gain in Blender 3.x, the OBJ needs its script."""
+    run = exports["run"]
+    assert main(["export", str(run), "--format", "glb", "--out", str(tmp_path / "a.glb")]) == 0
+    out = capsys.readouterr().out
+    assert "Blender 3.x" in out and "--gltf-specular color" in out, out
+    assert main(["export", str(run), "--format", "glb", "--out", str(tmp_path / "b.glb"), "--gltf-specular",
+                 "color"]) == 0
+    assert "Blender" not in capsys.readouterr().out
+    assert main(["export", str(run), "--format", "obj", "--out", str(tmp_path / "obj" / "head.obj")]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    script = tmp_path / "obj" / "head_blender.py"
+    assert len(out) == 2 and str(script) in out[1] and script.is_file(), out
+    compile(script.read_text(), str(script), "exec")  # Python; tests/test_export_blender.py runs it in Blender
+
+
 # --------------------------------------------------------------------------------------- the mappings
 
 def test_roughness_fit_is_a_minimum_and_monotone():

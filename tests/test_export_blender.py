@@ -151,3 +151,74 @@ def test_blender_imports_and_renders_like_polarface(synthetic_tiny_capture, tmp_
     assert flip_mean <= MAX_FLIP
     assert r_good >= MIN_RESPONSE_CORRELATION
     assert r_flip <= MAX_FLIPPED_CORRELATION
+
+
+#: OBJ + MTL: Blender's default OBJ importer (wm.obj_import, 3.4.1) against the glTF (colour form) render
+#: of the same run, same camera and light. Measured on the smoke run: 37.1 dB as imported (normal.png and
+#: specular.png read as sRGB, the specular map straight into Specular), 82.0 dB after the export's
+#: <stem>_blender.py (docs/export.md, "OBJ in Blender").
+MIN_OBJ_FIXED_PSNR_DB = 50.0
+MAX_OBJ_PLAIN_PSNR_DB = 45.0
+
+
+def _render(job: dict, tmp_path: Path) -> dict:
+    """Run tools/blender/render_gltf.py on `job`; its report."""
+    job = {**job, "report": str(tmp_path / "blender.json")}
+    (tmp_path / "job.json").write_text(json.dumps(job))
+    proc = subprocess.run(["blender", "-b", "--factory-startup", "--python-exit-code", "1", "--python",
+                           str(SCRIPT), "--", str(tmp_path / "job.json")],
+                          check=False, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return json.loads((tmp_path / "blender.json").read_text())
+
+
+@pytest.mark.slow
+def test_blender_reads_the_obj_export_right_only_with_its_script(synthetic_tiny_capture, smoke_run, tmp_path):
+    """The OBJ export in Blender: as imported, the data maps are read as sRGB colour (no MTL option
+    changes that); the shipped <stem>_blender.py makes them Non-Color, wires the normal map and the
+    specular scale, and the render then matches the glTF export's."""
+    frame = _request(synthetic_tiny_capture, tmp_path / "request.json")
+    obj = tmp_path / "obj" / "head.obj"
+    assert main(["export", str(smoke_run), "--format", "obj", "--out", str(obj)]) == 0
+    script = obj.parent / "head_blender.py"
+    assert script.is_file()
+    assert main(["export", str(smoke_run), "--format", "glb", "--out", str(tmp_path / "head.glb"),
+                 "--gltf-specular", "color"]) == 0
+    items = {"glb": {"path": str(tmp_path / "head.glb")}, "plain": {"path": str(obj)},
+             "fixed": {"path": str(obj), "script": str(script)}}
+    for name, item in items.items():
+        item["out"] = str(tmp_path / f"blender_{name}.exr")
+    centre = np.asarray(frame["transform_matrix"], dtype=np.float64)[:3, 3].tolist()
+    report = _render({"glbs": list(items.values()), "light_position": centre, "samples": 16,
+                      "camera": {"transform_matrix": frame["transform_matrix"], "fl_x": frame["fl_x"],
+                                 "w": SIZE[0], "h": SIZE[1]}}, tmp_path)
+    plain, fixed = (report["renders"][i]["inputs"] for i in (1, 2))
+
+    # as Blender imports it: every image sRGB, the specular map straight into Specular
+    assert plain["Normal"]["images"][0]["colorspace"] == "sRGB"
+    assert plain["Specular"]["from_node"] == "TEX_IMAGE" and plain["Specular"]["images"][0]["colorspace"] == "sRGB"
+    # after the shipped script: data maps Non-Color, base colour sRGB, the normal map wired, F0 = 0.04 k_s
+    assert fixed["Base Color"]["from_node"] == "TEX_IMAGE"
+    assert fixed["Base Color"]["images"][0]["colorspace"] == "sRGB"
+    normal = fixed["Normal"]
+    assert normal["linked"] and normal["from_node"] == "NORMAL_MAP" and normal["normal_map_space"] == "TANGENT"
+    assert normal["images"][0]["image"] == "normal.png" and normal["images"][0]["colorspace"] == "Non-Color"
+    assert normal["normal_map_strength"] == 1.0
+    spec = fixed["Specular"]
+    assert spec["images"][0]["image"] == "specular.png" and spec["images"][0]["colorspace"] == "Non-Color"
+    gain = read_image(smoke_run / "textures" / "specular_gain.exr").pixels[..., 0]
+    scale = max(float(gain.max()), 1.0)  # specular.png holds k_s / scale; Blender's F0 = 0.08 Specular
+    assert spec["from_node"] == "MATH" and spec["math"]["operation"] == "MULTIPLY"
+    assert spec["math"]["value"] == pytest.approx(0.5 * scale, rel=1e-4)
+    alpha = json.loads((smoke_run / "material.json").read_text())["roughness_blend"]
+    assert fixed["Roughness"]["value"] == pytest.approx(fit_roughness(alpha).roughness, abs=1e-5)
+
+    img = {n: read_image(tmp_path / f"blender_{n}.exr").pixels for n in items}
+    mask = np.logical_and.reduce([v[..., 3] > 0.5 for v in img.values()])
+    assert mask.sum() > 0.9 * (img["glb"][..., 3] > 0.5).sum()  # the same head in the same place
+    ref = to_display(img["glb"][..., :3])
+    fixed_db = psnr(to_display(img["fixed"][..., :3]), ref, mask)
+    plain_db = psnr(to_display(img["plain"][..., :3]), ref, mask)
+    print(f"OBJ vs glTF in Blender {report['blender']}: as imported {plain_db:.1f} dB, with the script {fixed_db:.1f} dB")
+    assert fixed_db >= MIN_OBJ_FIXED_PSNR_DB
+    assert plain_db <= MAX_OBJ_PLAIN_PSNR_DB

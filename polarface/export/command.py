@@ -45,9 +45,25 @@ def export_run(run_dir: Path, fmt: str, out: Path, resolution: int = 0, sss: boo
     return write_obj_export(asset, out)
 
 
+def blender_note(fmt: str, gltf_specular: str, written: list[Path]) -> str | None:
+    """The one line a Blender user needs after an export (docs/export.md, "Results with the real programs")."""
+    if fmt == "obj":
+        script = next(p for p in written if p.name.endswith("_blender.py"))
+        return (f"Blender: its OBJ importer reads normal.png and specular.png as sRGB colour (no MTL option "
+                f"changes that): run {script} in Blender (Scripting > Open > Run Script, or blender --python "
+                f"{script}) for the material as exported")
+    if fmt in ("glb", "gltf") and gltf_specular == "weight":
+        return ("Blender 3.x: its glTF importer ignores specularTexture, where this file keeps the specular gain: "
+                "--gltf-specular color writes the form it reads (Blender 4.x: docs/export.md)")
+    return None
+
+
 def _run(a) -> None:
     written = export_run(a.run_dir, a.format, a.out, a.resolution, a.sss, a.gltf_specular)
     print(f"exported {a.run_dir} as {a.format}: {written[0]} (+{len(written) - 1} file(s))")
+    note = blender_note(a.format, a.gltf_specular, written)
+    if note:
+        print(note)
 
 
 EXAMPLE = "polarface export run --format glb --out head.glb"

@@ -1,11 +1,13 @@
-"""OBJ/MTL export: the mesh (polarface's uv, v up, as OBJ wants), a .mtl referencing the maps, and a
-``<stem>_colour_space.txt`` that says how each map is encoded (OBJ has no word for it)."""
+"""OBJ/MTL export: the mesh (polarface's uv, v up, as OBJ wants), a .mtl referencing the maps, a
+``<stem>_colour_space.txt`` that says how each map is encoded (OBJ has no word for it) and
+``<stem>_blender.py``, the step Blender's OBJ importers need (``polarface.export.obj_blender``)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from polarface.export.maps import ExportAsset
+from polarface.export.obj_blender import blender_script
 from polarface.io.meshes import write_obj
 
 MATERIAL = "polarface_skin"
@@ -32,7 +34,8 @@ def colour_space_note(asset: ExportAsset, rel: dict[str, str]) -> str:
 
 
 def write_obj_export(asset: ExportAsset, out: Path) -> list[Path]:
-    """Write ``out`` (.obj), ``<stem>.mtl``, ``<stem>_textures/`` and ``<stem>_colour_space.txt``."""
+    """Write ``out`` (.obj), ``<stem>.mtl``, ``<stem>_textures/``, ``<stem>_colour_space.txt`` and
+    ``<stem>_blender.py``."""
     out = Path(out)
     folder = out.parent / f"{out.stem}_textures"
     paths = asset.write_maps(folder, ("base_color", "normal", "specular", "sss_albedo"))
@@ -59,4 +62,13 @@ def write_obj_export(asset: ExportAsset, out: Path) -> list[Path]:
         encoding="utf-8")
     note_path = out.parent / f"{out.stem}_colour_space.txt"
     note_path.write_text(note, encoding="utf-8")
-    return [out, mtl, note_path, *paths.values()]
+    script = blender_path(out)
+    script.write_text(blender_script(asset, out.name, MATERIAL, {k: paths[k].name for k in ("base_color", "normal",
+                                                                                          "specular")}),
+                      encoding="utf-8")
+    return [out, mtl, note_path, script, *paths.values()]
+
+
+def blender_path(out: Path) -> Path:
+    """The Blender script beside the OBJ ``out``."""
+    return Path(out).parent / f"{Path(out).stem}_blender.py"

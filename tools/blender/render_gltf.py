@@ -1,8 +1,10 @@
-"""Blender (headless) check of a polarface glTF export: import, inspect the Principled BSDF, render.
+"""Blender (headless) check of a polarface glTF or OBJ export: import, inspect the Principled BSDF, render.
 
     blender -b --factory-startup --python tools/blender/render_gltf.py -- JOB.json
 
-JOB.json: {"glbs": [{"path": ..., "out": ...EXR}], "camera": {"transform_matrix": 4x4 camera-to-world
+JOB.json: {"glbs": [{"path": ... (.glb/.gltf, or .obj: Blender's default OBJ importer), "out": ...EXR,
+"script": optional, a python file run instead of the import, as `blender --python` would (the OBJ
+export's <stem>_blender.py)}], "camera": {"transform_matrix": 4x4 camera-to-world
 (OpenGL axes, the capture's world = the glTF's coordinates), "fl_x", "w", "h"}, "light_position": [x,y,z]
 (glTF coordinates), "samples": N, "report": ...json}
 
@@ -61,6 +63,8 @@ def inspect_material(obj):
         if src is not None:
             entry["from_node"] = src[0].type
             entry["images"] = upstream_images(sock)
+            if src[0].type == "MATH":
+                entry["math"] = {"operation": src[0].operation, "value": src[0].inputs[1].default_value}
             if src[0].type == "NORMAL_MAP":
                 entry["normal_map_space"] = src[0].space
                 entry["normal_map_strength"] = src[0].inputs["Strength"].default_value
@@ -135,7 +139,13 @@ def main():
     report = {"blender": bpy.app.version_string, "renders": []}
     for item in job["glbs"]:
         before = set(bpy.data.objects)
-        bpy.ops.import_scene.gltf(filepath=item["path"])
+        if item.get("script"):
+            with open(item["script"]) as fh:
+                exec(compile(fh.read(), item["script"], "exec"), {"__file__": item["script"], "__name__": "__main__"})
+        elif item["path"].lower().endswith(".obj"):
+            bpy.ops.wm.obj_import(filepath=item["path"])
+        else:
+            bpy.ops.import_scene.gltf(filepath=item["path"])
         new = [o for o in bpy.data.objects if o not in before]
         meshes = [o for o in new if o.type == "MESH"]
         entry = {"path": item["path"], "meshes": len(meshes)}
