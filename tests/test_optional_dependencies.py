@@ -30,6 +30,14 @@ def _colmap_model(folder):
     return folder
 
 
+def _photo(path):
+    """A small PNG written by Pillow (no chart in it: the command needs colour-science before it looks)."""
+    from PIL import Image
+
+    Image.new("RGB", (96, 64), (128, 110, 90)).save(path)
+    return path
+
+
 CASES = {  # command line (tmp_path-relative paths filled in), module hidden, package and extra named
     "export usd": (lambda t: ["export", str(t / "run"), "--format", "usd", "--out", str(t / "out" / "head.usda")],
                    "pxr", "usd-core", "polarface[export]"),
@@ -38,6 +46,8 @@ CASES = {  # command line (tmp_path-relative paths filled in), module hidden, pa
     "import colmap": (lambda t: ["import", "colmap", str(_colmap_model(t / "sparse")), "--images", str(t),
                                  "--mesh", str(_square_mesh(t / "square.obj")), "--out", str(t / "capture")],
                       "pycolmap", "pycolmap", "polarface[colmap]"),
+    "calibrate color": (lambda t: ["calibrate", "color", str(_photo(t / "chart.png")), "--out", str(t / "cc.json")],
+                        "colour", "colour-science", "polarface[calibrate]"),
     "batch": (lambda t: ["batch", str(t / "captures" / "*"), "--out", str(t / "runs")], "ray", "ray",
               "polarface[batch]"),
 }

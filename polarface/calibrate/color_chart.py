@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from polarface.calibrate.reference import COLS, ROWS, SCALE_PATCHES, delta_e2000, reference_linear_rgb
+from polarface.calibrate.reference import COLS, ROWS, SCALE_PATCHES, colour_science, delta_e2000, reference_linear_rgb
 from polarface.capture.frame_images import decode_colour
 from polarface.errors import InputError, require_optional
 from polarface.io.colour import linear_to_srgb
@@ -230,6 +230,7 @@ def detect_corners(encoded: np.ndarray, path: str) -> list[np.ndarray]:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
+        colour_science()  # the detector's own dependency, from the calibrate extra
         segmenter_default = require_optional(
             "colour_checker_detection", "calibrate", "polarface calibrate color (chart detection)",
             package="colour-checker-detection",

@@ -24,7 +24,8 @@ NEUTRALS = slice(18, 24)  # white 9.5 ... black 2
 SCALE_PATCHES = (19, 20, 21, 22)  # neutral 8, 6.5, 5, 3.5: the exposure reference (white may clip)
 
 
-def _colour():
+def colour_science():
+    """The colour-science package (module colour), or the one-line error naming the calibrate extra."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return require_optional("colour", "calibrate", "polarface calibrate color", package="colour-science")
@@ -33,7 +34,7 @@ def _colour():
 @lru_cache(maxsize=1)
 def reference_linear_rgb() -> np.ndarray:
     """(24, 3) float64 linear sRGB (D65) reflectances of the chart's patches."""
-    colour = _colour()
+    colour = colour_science()
     cc = colour.CCS_COLOURCHECKERS[CHART]
     xyy = np.array(list(cc.data.values()), dtype=np.float64)
     xyz = colour.xyY_to_XYZ(xyy)
@@ -46,12 +47,12 @@ def reference_linear_rgb() -> np.ndarray:
 
 
 def patch_names() -> list[str]:
-    return list(_colour().CCS_COLOURCHECKERS[CHART].data.keys())
+    return list(colour_science().CCS_COLOURCHECKERS[CHART].data.keys())
 
 
 def delta_e2000(rgb: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """CIE ΔE2000 between linear sRGB (D65) colours, both on the reference's scale (white = its Y)."""
-    colour = _colour()
+    colour = colour_science()
     d65 = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
 
     def lab(x):
