@@ -263,6 +263,7 @@ def test_export_says_what_blender_needs(exports, tmp_path, capsys):
     script = tmp_path / "obj" / "head_blender.py"
     assert len(out) == 2 and str(script) in out[1] and script.is_file(), out
     compile(script.read_text(), str(script), "exec")  # Python; tests/test_export_blender.py runs it in Blender
+    assert script.name in (tmp_path / "obj" / "head_colour_space.txt").read_text()  # and in the .mtl's header
 
 
 # --------------------------------------------------------------------------------------- the mappings

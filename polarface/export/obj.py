@@ -27,6 +27,9 @@ def colour_space_note(asset: ExportAsset, rel: dict[str, str]) -> str:
         f"(relative L2 error of D {fit.relative_l2_error:.3f}) (Pr)"),
         "metallic: 0 (Pm)",
     ]
+    if "blender" in rel:
+        lines.append(f"Blender: its OBJ importers read the LINEAR maps as sRGB colour; run {rel['blender']} in "
+                     "Blender for the material as written (docs/export.md of polarface)")
     if "sss_albedo" in rel:
         lines.append(f"{rel['sss_albedo']}: single-scattering albedo for a random-walk SSS medium, "
                      "sRGB-encoded (Chiang et al. 2016 inversion of the diffuse albedo)")
@@ -46,7 +49,8 @@ def write_obj_export(asset: ExportAsset, out: Path) -> list[Path]:
               material_name=MATERIAL)
     fit = asset.roughness
     f0 = 0.04 * asset.specular_scale
-    note = colour_space_note(asset, rel)
+    script = blender_path(out)
+    note = colour_space_note(asset, {**rel, "blender": script.name})
     mtl.write_text(
         "# written by polarface export\n"
         + "".join(f"# {line}\n" for line in note.splitlines())
@@ -62,7 +66,6 @@ def write_obj_export(asset: ExportAsset, out: Path) -> list[Path]:
         encoding="utf-8")
     note_path = out.parent / f"{out.stem}_colour_space.txt"
     note_path.write_text(note, encoding="utf-8")
-    script = blender_path(out)
     script.write_text(blender_script(asset, out.name, MATERIAL, {k: paths[k].name for k in ("base_color", "normal",
                                                                                           "specular")}),
                       encoding="utf-8")
