@@ -80,10 +80,6 @@ def fix(material):
             node.inputs[1].default_value = SPECULAR_PER_TEXEL
             if socket.name == "Specular IOR Level":  # Blender 4.x: F0 from the IOR, scaled by 2 x the level
                 bsdf.inputs["IOR"].default_value = 1.5
-        elif name == BASE_COLOR:
-            for link in list(bsdf.inputs["Base Color"].links):
-                tree.links.remove(link)
-            tree.links.new(image.outputs["Color"], bsdf.inputs["Base Color"])
     bsdf.inputs["Roughness"].default_value = ROUGHNESS
     bsdf.inputs["Metallic"].default_value = 0.0
 
