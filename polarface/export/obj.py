@@ -1,11 +1,13 @@
-"""OBJ/MTL export: the mesh (polarface's uv, v up, as OBJ wants), a .mtl referencing the maps, and a
-``<stem>_colour_space.txt`` that says how each map is encoded (OBJ has no word for it)."""
+"""OBJ/MTL export: the mesh (polarface's uv, v up, as OBJ wants), a .mtl referencing the maps, a
+``<stem>_colour_space.txt`` that says how each map is encoded (OBJ has no word for it) and
+``<stem>_blender.py``, the step Blender's OBJ importers need (``polarface.export.obj_blender``)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 from polarface.export.maps import ExportAsset
+from polarface.export.obj_blender import blender_script
 from polarface.io.meshes import write_obj
 
 MATERIAL = "polarface_skin"
@@ -25,6 +27,9 @@ def colour_space_note(asset: ExportAsset, rel: dict[str, str]) -> str:
         f"(relative L2 error of D {fit.relative_l2_error:.3f}) (Pr)"),
         "metallic: 0 (Pm)",
     ]
+    if "blender" in rel:
+        lines.append(f"Blender: its OBJ importers read the LINEAR maps as sRGB colour; run {rel['blender']} in "
+                     "Blender for the material as written (docs/export.md of polarface)")
     if "sss_albedo" in rel:
         lines.append(f"{rel['sss_albedo']}: single-scattering albedo for a random-walk SSS medium, "
                      "sRGB-encoded (Chiang et al. 2016 inversion of the diffuse albedo)")
@@ -32,7 +37,8 @@ def colour_space_note(asset: ExportAsset, rel: dict[str, str]) -> str:
 
 
 def write_obj_export(asset: ExportAsset, out: Path) -> list[Path]:
-    """Write ``out`` (.obj), ``<stem>.mtl``, ``<stem>_textures/`` and ``<stem>_colour_space.txt``."""
+    """Write ``out`` (.obj), ``<stem>.mtl``, ``<stem>_textures/``, ``<stem>_colour_space.txt`` and
+    ``<stem>_blender.py``."""
     out = Path(out)
     folder = out.parent / f"{out.stem}_textures"
     paths = asset.write_maps(folder, ("base_color", "normal", "specular", "sss_albedo"))
@@ -43,7 +49,8 @@ def write_obj_export(asset: ExportAsset, out: Path) -> list[Path]:
               material_name=MATERIAL)
     fit = asset.roughness
     f0 = 0.04 * asset.specular_scale
-    note = colour_space_note(asset, rel)
+    script = blender_path(out)
+    note = colour_space_note(asset, {**rel, "blender": script.name})
     mtl.write_text(
         "# written by polarface export\n"
         + "".join(f"# {line}\n" for line in note.splitlines())
@@ -59,4 +66,12 @@ def write_obj_export(asset: ExportAsset, out: Path) -> list[Path]:
         encoding="utf-8")
     note_path = out.parent / f"{out.stem}_colour_space.txt"
     note_path.write_text(note, encoding="utf-8")
-    return [out, mtl, note_path, *paths.values()]
+    script.write_text(blender_script(asset, out.name, MATERIAL, {k: paths[k].name for k in ("base_color", "normal",
+                                                                                          "specular")}),
+                      encoding="utf-8")
+    return [out, mtl, note_path, script, *paths.values()]
+
+
+def blender_path(out: Path) -> Path:
+    """The Blender script beside the OBJ ``out``."""
+    return Path(out).parent / f"{Path(out).stem}_blender.py"
