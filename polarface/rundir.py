@@ -21,6 +21,7 @@ from polarface.io.image_header import check_image_header
 from polarface.io.images import read_image, write_exr, write_png
 from polarface.io.json_file import read_json_object
 from polarface.io.meshes import write_mtl, write_obj
+from polarface.io.run_paths import run_output
 from polarface.io.run_state import require_finished
 from polarface.textures.texture_set import TEXTURE_CHANNELS
 
@@ -84,17 +85,15 @@ def write_material(path: Path, material: MaterialFile) -> None:
 
 def write_textures(run_dir: Path, images: dict[str, np.ndarray]) -> None:
     """Write the four maps as EXR (float32) plus 16-bit PNG previews into RUN_DIR/textures/."""
-    tdir = Path(run_dir) / "textures"
-    tdir.mkdir(parents=True, exist_ok=True)
     for name, img in images.items():
         img = np.asarray(img, dtype=np.float32)
-        write_exr(tdir / f"{name}.exr", img)
+        write_exr(run_output(run_dir, f"textures/{name}.exr"), img)
         if name == "diffuse_albedo":
-            write_png(tdir / f"{name}.png", linear_to_srgb(img), bits=16)
+            write_png(run_output(run_dir, f"textures/{name}.png"), linear_to_srgb(img), bits=16)
         elif name == "specular_gain":
-            write_png(tdir / f"{name}.png", img, bits=16)
+            write_png(run_output(run_dir, f"textures/{name}.png"), img, bits=16)
         elif name == "normal":
-            write_png(tdir / f"{name}.png", (img + 1.0) / 2.0, bits=16)
+            write_png(run_output(run_dir, f"textures/{name}.png"), (img + 1.0) / 2.0, bits=16)
 
 
 def read_textures(run_dir: Path) -> dict[str, np.ndarray]:
@@ -141,11 +140,10 @@ def read_textures(run_dir: Path) -> dict[str, np.ndarray]:
 
 def write_mesh(run_dir: Path, mesh: Mesh, scene_scale: float) -> None:
     """mesh.obj + mesh.mtl in the capture's world units (positions / scene_scale)."""
-    run_dir = Path(run_dir)
     f = mesh.faces
-    write_obj(run_dir / "mesh.obj", mesh.positions / scene_scale, f, mesh.uvs[f], mesh.normals[f],
+    write_obj(run_output(run_dir, "mesh.obj"), mesh.positions / scene_scale, f, mesh.uvs[f], mesh.normals[f],
               mtl_name="mesh.mtl", material_name="skin")
-    write_mtl(run_dir / "mesh.mtl", "skin", {
+    write_mtl(run_output(run_dir, "mesh.mtl"), "skin", {
         "diffuse": "textures/diffuse_albedo.png", "specular": "textures/specular_gain.png",
         "normal": "textures/normal.png"})
 
@@ -162,17 +160,15 @@ def write_evidence(run_dir: Path, evidence: np.ndarray, min_evidence: float, fil
     training frames that see each texel at the last level (float32 counts). With `uncertainty` (R, R, 3):
     textures/uncertainty.exr, how sure the albedo, normal and gain of each texel are (R, G, B; 0 sure, 1
     not constrained by any pixel; `polarface.optim.uncertainty`)."""
-    tdir = Path(run_dir) / "textures"
-    tdir.mkdir(parents=True, exist_ok=True)
     evidence = np.asarray(evidence, dtype=np.float32)
-    write_exr(tdir / "evidence.exr", evidence)
+    write_exr(run_output(run_dir, "textures/evidence.exr"), evidence)
     if views is not None:
-        write_exr(tdir / "views.exr", np.asarray(views, dtype=np.float32))
+        write_exr(run_output(run_dir, "textures/views.exr"), np.asarray(views, dtype=np.float32))
     if uncertainty is not None:
-        write_exr(tdir / "uncertainty.exr", np.asarray(uncertainty, dtype=np.float32))
+        write_exr(run_output(run_dir, "textures/uncertainty.exr"), np.asarray(uncertainty, dtype=np.float32))
     seen = evidence >= min_evidence
     code = np.where(seen, 255, FILLED_CODE * (filled & ~seen) if filled is not None else 0)
-    write_png(tdir / "coverage.png", code.astype(np.float32) / 255.0, bits=8)
+    write_png(run_output(run_dir, "textures/coverage.png"), code.astype(np.float32) / 255.0, bits=8)
 
 
 @dataclass(frozen=True)

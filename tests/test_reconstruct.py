@@ -182,8 +182,10 @@ def test_refuses_to_overwrite_and_to_resume_nothing(synthetic_tiny_capture, tmp_
     with pytest.raises(InputError, match="not empty"):
         reconstruct(synthetic_tiny_capture, out, _tiny_cfg(), progress=False)
     assert (out / "precious.txt").read_text() == "mine"
-    with pytest.raises(InputError, match="no checkpoint"):
-        reconstruct(synthetic_tiny_capture, tmp_path / "other", _tiny_cfg(), progress=False, resume=True)
+    with pytest.raises(InputError, match="no checkpoint"):  # a folder of someone else's: nothing of a run to continue
+        reconstruct(synthetic_tiny_capture, out, _tiny_cfg(), progress=False, resume=True)
+    assert sorted(p.name for p in out.iterdir()) == ["precious.txt"]
+    # (--resume on a folder never made or empty starts the run: test_hardening_paths.py)
 
 
 def test_ablation_switches():

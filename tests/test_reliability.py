@@ -167,7 +167,8 @@ def test_recorded_owner_rules_when_flock_is_free(tmp_path):
     (run / LOCK_NAME).write_text(json.dumps(rec))
     with claim_run_dir(run):
         pass
-    (run / LOCK_NAME).write_text(json.dumps({**rec, "pid": os.getppid()}))  # alive
+    (run / LOCK_NAME).write_text(json.dumps({**rec, "pid": os.getppid(), "started": time.time()}))  # alive (and
+    # recorded after it started, as an owner does: a start before its process's is a reused pid, test_hardening_paths)
     with pytest.raises(RunDirBusy, match=f"pid {os.getppid()} "), claim_run_dir(run):
         pass
     (run / LOCK_NAME).write_text(json.dumps({**rec, "host": "elsewhere.example"}))

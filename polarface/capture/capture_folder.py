@@ -23,3 +23,10 @@ def refuse_output_inside_capture(out: str | Path, capture: str | Path, what: str
     if o == root or root in o.parents:
         raise InputError(out, f"the {what} lies inside the capture folder {root}",
                          expected="a folder outside the capture (polarface never writes into a capture)")
+
+
+def enclosing_capture(path: str | Path) -> Path | None:
+    """The nearest folder at or above `path` (resolved; it need not exist) that holds a capture.json: the
+    capture folder `path` lies in, if any."""
+    p = Path(path).resolve()
+    return next((d for d in (p, *p.parents) if (d / "capture.json").is_file()), None)

@@ -29,6 +29,7 @@ import numpy as np
 import pygltflib as g
 
 from polarface.export.maps import ExportAsset
+from polarface.io.atomic import atomic_files
 
 _FLOAT, _UINT = 5126, 5125
 _LINEAR_MIPMAP_LINEAR, _LINEAR, _REPEAT = 9987, 9729, 10497
@@ -80,10 +81,15 @@ def _material(asset: ExportAsset, textures: dict[str, int]) -> g.Material:
 def write_gltf(asset: ExportAsset, out: Path, specular: str = "weight") -> list[Path]:
     """Write ``out`` (.glb: one file; .gltf: beside it ``<stem>.bin`` and ``<stem>_textures/``).
     ``specular``: "weight" (specularTexture, the glTF spec's form) or "color" (specularColorTexture,
-    what Blender 3.x imports)."""
+    what Blender 3.x imports). Atomic: every file is written under a temporary name and renamed once all
+    are complete (``out`` last), so an interrupted export leaves the previous one as it was."""
     if specular not in SPECULAR_FORMS:
         raise ValueError(f"specular must be one of {SPECULAR_FORMS}, not {specular!r}")
-    out = Path(out)
+    with atomic_files() as stage:
+        return _write_gltf(asset, Path(out), specular, stage)
+
+
+def _write_gltf(asset: ExportAsset, out: Path, specular: str, stage) -> list[Path]:
     binary = out.suffix.lower() == ".glb"
     out.parent.mkdir(parents=True, exist_ok=True)
     arrays = vertex_arrays(asset)
@@ -112,7 +118,8 @@ def write_gltf(asset: ExportAsset, out: Path, specular: str = "weight") -> list[
     images, textures = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) if binary else out.parent / f"{out.stem}_textures"
-        paths = asset.write_maps(folder, ("base_color", "normal", f"specular_{specular}", "sss_albedo"))
+        paths = asset.write_maps(folder, ("base_color", "normal", f"specular_{specular}", "sss_albedo"),
+                                 None if binary else stage)
         for key, path in paths.items():
             if binary:
                 images.append(g.Image(bufferView=add_view(path.read_bytes(), None), mimeType="image/png", name=key))
@@ -137,11 +144,11 @@ def write_gltf(asset: ExportAsset, out: Path, specular: str = "weight") -> list[
     if binary:
         doc.buffers = [g.Buffer(byteLength=len(data))]
         doc.set_binary_blob(data)
-        doc.save_binary(str(out))
+        doc.save_binary(str(stage(out)))
     else:
         bin_path = out.with_suffix(".bin")
-        bin_path.write_bytes(data)
+        stage(bin_path).write_bytes(data)
         doc.buffers = [g.Buffer(byteLength=len(data), uri=bin_path.name)]
-        doc.save_json(str(out))
+        doc.save_json(str(stage(out)))
         written.append(bin_path)
     return written

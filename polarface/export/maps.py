@@ -48,14 +48,15 @@ class ExportAsset:
     roughness: RoughnessFit
     specular_scale: float  # specular gain = specular.png value × specular_scale
 
-    def write_maps(self, folder: Path, keys: tuple[str, ...]) -> dict[str, Path]:
-        """Write the maps among ``keys`` that this asset has (PNG) into ``folder``."""
+    def write_maps(self, folder: Path, keys: tuple[str, ...], stage=None) -> dict[str, Path]:
+        """Write the maps among ``keys`` that this asset has (PNG) into ``folder``; returns their paths.
+        ``stage`` (`polarface.io.atomic.atomic_files`): each is written under its temporary name."""
         folder.mkdir(parents=True, exist_ok=True)
         out = {}
         for key in keys:
             if key in self.maps:
                 out[key] = folder / MAP_FILES[key]
-                write_png(out[key], self.maps[key], bits=MAP_BITS.get(key, 8))
+                write_png(stage(out[key]) if stage else out[key], self.maps[key], bits=MAP_BITS.get(key, 8))
         return out
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from polarface.export.maps import ExportAsset
+from polarface.io.atomic import atomic_files
 from polarface.io.meshes import write_obj
 
 MATERIAL = "polarface_skin"
@@ -32,19 +33,22 @@ def colour_space_note(asset: ExportAsset, rel: dict[str, str]) -> str:
 
 
 def write_obj_export(asset: ExportAsset, out: Path) -> list[Path]:
-    """Write ``out`` (.obj), ``<stem>.mtl``, ``<stem>_textures/`` and ``<stem>_colour_space.txt``."""
-    out = Path(out)
+    """Write ``out`` (.obj), ``<stem>.mtl``, ``<stem>_textures/`` and ``<stem>_colour_space.txt``; atomic,
+    as `polarface.export.gltf.write_gltf` (``out`` renamed last)."""
+    with atomic_files() as stage:
+        return _write_obj_export(asset, Path(out), stage)
+
+
+def _write_obj_export(asset: ExportAsset, out: Path, stage) -> list[Path]:
     folder = out.parent / f"{out.stem}_textures"
-    paths = asset.write_maps(folder, ("base_color", "normal", "specular", "sss_albedo"))
+    paths = asset.write_maps(folder, ("base_color", "normal", "specular", "sss_albedo"), stage)
     rel = {k: f"{folder.name}/{p.name}" for k, p in paths.items()}
     m = asset.mesh
     mtl = out.with_suffix(".mtl")
-    write_obj(out, m.positions, m.faces, m.uvs[m.faces], m.normals[m.faces], mtl_name=mtl.name,
-              material_name=MATERIAL)
     fit = asset.roughness
     f0 = 0.04 * asset.specular_scale
     note = colour_space_note(asset, rel)
-    mtl.write_text(
+    stage(mtl).write_text(
         "# written by polarface export\n"
         + "".join(f"# {line}\n" for line in note.splitlines())
         + f"newmtl {MATERIAL}\n"
@@ -58,5 +62,7 @@ def write_obj_export(asset: ExportAsset, out: Path) -> list[Path]:
         f"map_Bump -bm 1 {rel['normal']}\n",
         encoding="utf-8")
     note_path = out.parent / f"{out.stem}_colour_space.txt"
-    note_path.write_text(note, encoding="utf-8")
+    stage(note_path).write_text(note, encoding="utf-8")
+    write_obj(stage(out), m.positions, m.faces, m.uvs[m.faces], m.normals[m.faces], mtl_name=mtl.name,
+              material_name=MATERIAL)
     return [out, mtl, note_path, *paths.values()]

@@ -18,6 +18,7 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
 from polarface.export.maps import ExportAsset
+from polarface.io.atomic import atomic_files
 
 
 def _texture(stage, material_path: str, name: str, file: str, st_output, color_space: str,
@@ -35,16 +36,20 @@ def _texture(stage, material_path: str, name: str, file: str, st_output, color_s
 
 
 def write_usd(asset: ExportAsset, out: Path) -> list[Path]:
-    """Write ``out`` (.usda text or .usdc/.usd binary crate) and ``<stem>_textures/`` beside it."""
-    out = Path(out)
+    """Write ``out`` (.usda text or .usdc/.usd binary crate) and ``<stem>_textures/`` beside it; atomic, as
+    `polarface.export.gltf.write_gltf` (``out`` renamed last: the previous export stays whole until then)."""
+    with atomic_files() as staged:
+        return _write_usd(asset, Path(out), staged)
+
+
+def _write_usd(asset: ExportAsset, out: Path, staged) -> list[Path]:
     out.parent.mkdir(parents=True, exist_ok=True)
     folder = out.parent / f"{out.stem}_textures"
-    paths = asset.write_maps(folder, ("base_color", "normal", "specular", "sss_albedo"))
+    paths = asset.write_maps(folder, ("base_color", "normal", "specular", "sss_albedo"), staged)
     rel = {k: f"./{folder.name}/{p.name}" for k, p in paths.items()}
 
-    if out.exists():
-        out.unlink()
-    stage = Usd.Stage.CreateNew(str(out))
+    tmp = staged(out, keep_suffix=True)  # USD picks the format (text or crate) from the suffix
+    stage = Usd.Stage.CreateNew(str(tmp))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
     root = UsdGeom.Xform.Define(stage, "/head")

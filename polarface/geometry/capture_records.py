@@ -103,11 +103,26 @@ def _cast_in_worker(index: int) -> tuple[int, np.ndarray, dict]:
     return index, rec, counts
 
 
-def _cached(cf: Path) -> tuple[np.ndarray | None, dict]:
-    """A frame's cached records and counts, or (None, {}) where there are none or they are damaged."""
+def _header_fits(cf: Path, max_records: int) -> bool:
+    """Whether the .npy header of `cf` describes what a frame's cache holds, read before any array is
+    allocated: RECORD_DTYPE, one axis, at most `max_records` (one a pixel) and the file's own size."""
+    with open(cf, "rb") as f:
+        version = np.lib.format.read_magic(f)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read(f, max_header_size=10000)
+        start = f.tell()
+    return (dtype == RECORD_DTYPE and len(shape) == 1 and 0 <= shape[0] <= max_records
+            and start + shape[0] * RECORD_DTYPE.itemsize == cf.stat().st_size)
+
+
+def _cached(cf: Path, max_records: int) -> tuple[np.ndarray | None, dict]:
+    """A frame's cached records and counts, or (None, {}) where there are none or they are damaged (a
+    header claiming more than `max_records`, the frame's pixel count, included: it is never allocated)."""
     if not cf.exists():
         return None, {}
     try:  # never pickle; a damaged or foreign cache file is cast again
+        if not _header_fits(cf, max_records):
+            return None, {}
         rec = np.load(cf, allow_pickle=False)
         rec = rec if rec.dtype == RECORD_DTYPE and rec.ndim == 1 else None
         counts = json.loads(cf.with_suffix(".json").read_text())
@@ -142,7 +157,8 @@ def build_capture_records(capture: Capture, frame_ids: list[int], options: CastO
     found: dict[int, tuple[np.ndarray, dict]] = {}
     for i in frame_ids:
         keys[i] = cache_dir / f"{i:05d}-{_cache_key(capture, i, options, use_attenuation)}.npy" if cache_dir else None
-        rec, counts = _cached(keys[i]) if keys[i] is not None else (None, {})
+        k = capture.frames[i].camera.intrinsics
+        rec, counts = _cached(keys[i], k.width * k.height) if keys[i] is not None else (None, {})
         if rec is not None:
             found[i] = (rec, counts)
     todo = [i for i in dict.fromkeys(frame_ids) if i not in found]

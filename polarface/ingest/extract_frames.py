@@ -10,8 +10,10 @@ their bit depth, DNG as linear float EXR (the capture format reads EXR as linear
 
 from __future__ import annotations
 
+import glob
 import math
 import os
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +25,7 @@ from polarface.ingest.frames_sidecar import SIDECAR_NAME, write_sidecar
 from polarface.ingest.photo_exif import normalize_exposures, read_exposure
 from polarface.ingest.sharpness import sharpness
 from polarface.ingest.video_frames import VIDEO_SUFFIXES, VideoFrame, decode, probe
+from polarface.io.atomic import is_stale_partial, partial_name
 from polarface.io.images import (
     DNG_SUFFIXES,
     HEIF_SUFFIXES,
@@ -175,16 +178,35 @@ def extract_frames(sources: list[str | Path], out: str | Path, selection: Select
         raise InputError("--fps", f"{selection.fps} is not a positive rate", expected="frames per second > 0")
     out = Path(out).resolve()
     _check_out(out, srcs)
-    out.mkdir(parents=True, exist_ok=True)
-    names = _names(srcs)
-    entries: list[dict] = []
-    for s in srcs:
-        if s.suffix.lower() in VIDEO_SUFFIXES:
-            entries.extend(_video(s, names[s], out, selection, log))
-        else:
-            entries.append(_photo(s, names[s], out, log))
-    rel = normalize_exposures([e["exposure_value"] for e in entries], [str(out / e["file"]) for e in entries])
-    for e, r in zip(entries, rel):
-        e["exposure"] = r
-    write_sidecar(out, entries)
+    # Written into a hidden folder beside `out`, renamed to `out` once complete: an interrupted run leaves
+    # no half folder under the name (a rerun starts again; a dead run's hidden folder is removed then).
+    _remove_dead_staging(out)
+    staging = partial_name(out)
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir(parents=True)
+    try:
+        names = _names(srcs)
+        entries: list[dict] = []
+        for s in srcs:
+            if s.suffix.lower() in VIDEO_SUFFIXES:
+                entries.extend(_video(s, names[s], staging, selection, log))
+            else:
+                entries.append(_photo(s, names[s], staging, log))
+        rel = normalize_exposures([e["exposure_value"] for e in entries], [str(out / e["file"]) for e in entries])
+        for e, r in zip(entries, rel):
+            e["exposure"] = r
+        write_sidecar(staging, entries)
+        if out.is_dir():
+            out.rmdir()  # new or empty (`_check_out`)
+        os.replace(staging, out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
     return entries
+
+
+def _remove_dead_staging(out: Path) -> None:
+    """Remove the hidden folders (`.<out>.<pid>.partial`) that `frames` runs now dead left beside `out`."""
+    for p in out.parent.glob(f".{glob.escape(out.name)}.*.partial"):
+        if p.is_dir() and not p.is_symlink() and is_stale_partial(p.name):
+            shutil.rmtree(p, ignore_errors=True)

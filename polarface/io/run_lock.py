@@ -9,6 +9,12 @@ A lock file whose recorded owner is a dead process on this host is taken over. A
 live process on this host is respected even when its `flock` is free (filesystems where `flock`
 does nothing). A lock file from another host whose `flock` is free is respected too (we cannot see
 whether that process lives): the error says to delete the file once that owner is known to be gone.
+A recorded pid that is alive but whose process started after the recorded start time (read from
+`/proc/PID/stat` and the boot time) is another process that was given the same pid: the lock is stale
+and taken over.
+
+The lock path must be a regular file or absent: a symbolic link (which would aim the lock's write at
+any file) or anything else there is refused with one line, and the file is opened with `O_NOFOLLOW`.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import fcntl
 import json
 import os
 import socket
+import stat
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -60,6 +67,44 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
+# a process whose start lies this much after the recorded start is not the owner (the boot time in /proc/stat is
+# whole seconds and moves with clock adjustments; the owner's own start is always before what it recorded)
+START_SLACK_S = 30.0
+
+
+def process_start_time(pid: int) -> float | None:
+    """Unix time at which process `pid` started (Linux /proc), or None where that cannot be read."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        ticks = int(fields[19])  # field 22, starttime, in clock ticks since boot (fields after "comm)" from 3)
+        btime = next(int(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
+                     if line.startswith("btime "))
+        return btime + ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, StopIteration):
+        return None
+
+
+def owner_alive(owner: LockOwner) -> bool:
+    """Whether the recorded owner (on this host) still runs: its pid is alive and that process did not
+    start after the owner recorded its start (else the pid was reused by an unrelated process)."""
+    if not pid_alive(owner.pid):
+        return False
+    started = process_start_time(owner.pid)
+    return started is None or started <= owner.started + START_SLACK_S
+
+
+def _refuse_odd_lock(lock: Path) -> None:
+    """InputError if `lock` exists and is not a regular file (a symlink would aim our write anywhere)."""
+    try:
+        st = os.lstat(lock)
+    except FileNotFoundError:
+        return
+    if not stat.S_ISREG(st.st_mode):
+        what = "a symbolic link" if stat.S_ISLNK(st.st_mode) else "not a regular file"
+        raise InputError(lock, f"the run directory's lock is {what}; polarface does not write through it",
+                         expected="a regular file or none (remove it if the run directory is yours)")
+
+
 def _read_owner(fd: int) -> LockOwner | None:
     try:
         os.lseek(fd, 0, os.SEEK_SET)
@@ -73,7 +118,17 @@ def _read_owner(fd: int) -> LockOwner | None:
 def _open_locked(lock: Path) -> tuple[int, LockOwner | None]:
     """Open the lock file and take its flock; retries if the file was replaced meanwhile."""
     while True:
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        _refuse_odd_lock(lock)
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
+        except OSError as e:
+            if e.errno == errno.ELOOP:  # made a symlink meanwhile
+                _refuse_odd_lock(lock)
+            raise
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            _refuse_odd_lock(lock)
+            raise InputError(lock, "the run directory's lock is not a regular file", expected="a regular file or none")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as e:
@@ -101,8 +156,8 @@ def claim_run_dir(path: str | Path):
     me = LockOwner(socket.gethostname(), os.getpid(), time.time())
     try:
         if previous is not None and (previous.host, previous.pid) != (me.host, me.pid):
-            if previous.host == me.host and pid_alive(previous.pid):
-                raise RunDirBusy(path, previous)
+            if previous.host == me.host and owner_alive(previous):
+                raise RunDirBusy(path, previous, f" (if that process is not polarface writing here, delete {lock})")
             if previous.host != me.host:
                 raise RunDirBusy(path, previous, f" (if it is gone, delete {lock})")
         os.ftruncate(fd, 0)

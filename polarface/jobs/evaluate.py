@@ -28,6 +28,7 @@ from polarface.eval import metrics
 from polarface.io.atomic import write_text_atomic
 from polarface.io.eval_scores import EvalMeans, EvalReport, FrameScore, GroupMeans
 from polarface.io.images import write_exr, write_png
+from polarface.io.run_paths import refuse_links, run_output
 from polarface.progress import progress as progress_bar
 from polarface.render.frames import render_frame, scene_from_run
 from polarface.rundir import read_run_dir
@@ -123,11 +124,21 @@ def evaluate_run(run_dir, capture, *, out_dir=None, json_path=None, device="cpu"
         if not val:
             raise InputError(manifest.path, f"none of the val frames is named {sorted(wanted)}", key="split")
 
+    in_run = out_dir is None  # RUN/eval: the run directory's folders must not lead elsewhere (io.run_paths)
+
+    def folder(rel: str | Path = "") -> Path:
+        if in_run:
+            return run_output(run.path, Path("eval", rel), folder=True)
+        (Path(out_dir) / rel).mkdir(parents=True, exist_ok=True)
+        return Path(out_dir) / rel
+
     out = Path(out_dir) if out_dir is not None else Path(run.path) / "eval"
     refuse_output_inside_capture(out, manifest.root)
     if json_path is not None:
         refuse_output_inside_capture(json_path, manifest.root, "report")
-    out.mkdir(parents=True, exist_ok=True)
+    elif in_run:
+        refuse_links(run.path, "eval/report.json")
+    folder()
     scene = scene_from_run(run, device)
     notes: list[str] = []
 
@@ -171,8 +182,7 @@ def evaluate_run(run_dir, capture, *, out_dir=None, json_path=None, device="cpu"
     used: set[str] = set()
     for req in requests:
         rm = load_manifest(req, scene_scale=scale, require_files=False, allow_outside_paths=allow_outside_paths)
-        rdir = out / "requests" / _request_name(Path(req), used)
-        rdir.mkdir(parents=True, exist_ok=True)
+        rdir = folder(Path("requests", _request_name(Path(req), used)))
         r_int = rm.light_intensity(default=run.material.light_intensity)
         for frame in progress_bar(rm.frames, desc=f"rendering {Path(req).name}", unit="frame",
                                   enabled=progress):

@@ -4,6 +4,7 @@ coarse-to-fine texture-space optimization (docs/reconstruction.md)."""
 from __future__ import annotations
 
 import logging
+import sys
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -20,9 +21,10 @@ from polarface.geometry.gbuffer import FrameTable, MeshTensors
 from polarface.geometry.raycast import EmbreeCaster
 from polarface.geometry.records import CastOptions
 from polarface.io import run_state
-from polarface.io.atomic import write_json_atomic, write_text_atomic
+from polarface.io.atomic import remove_stale_partials, write_json_atomic, write_text_atomic
 from polarface.io.run_lock import LOCK_NAME, claim_run_dir
 from polarface.io.run_metrics import EvidenceMetrics, LevelMetrics, RunMetrics, StepMetrics, ViewsMetrics
+from polarface.io.run_paths import refuse_links, run_output
 from polarface.optim.checkpoint import load_checkpoint, save_checkpoint
 from polarface.optim.fit import FitInterrupted, LevelState, fit_level, level_data
 from polarface.optim.gauss_newton import fit_level_gn
@@ -46,13 +48,14 @@ from polarface.stop_signals import Stopper, StopRequested, stop_in_chain, stop_o
 from polarface.textures.charts import chart_mask, dilate_texture
 from polarface.textures.fill import chart_labels, fill_unseen
 from polarface.textures.resize import normalize_normal_image
+from polarface.textures.texture_set import TEXTURE_CHANNELS
 
 CHECKPOINT = "checkpoints/latest.pt"
 log = logging.getLogger("polarface.jobs.reconstruct")
 
 
 def _logger(run_dir: Path) -> logging.Handler:
-    h = logging.FileHandler(run_dir / "reconstruct.log")
+    h = logging.FileHandler(run_output(run_dir, "reconstruct.log"))
     h.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
     log.addHandler(h)
     log.setLevel(logging.INFO)
@@ -76,11 +79,24 @@ def _started_without_checkpoint(out: Path) -> bool:
     return names <= _EARLY_FILES and bool(names & {LOCK_NAME, run_state.UNFINISHED})
 
 
+# Every file and folder a reconstruction writes in its run directory: none may be a link (io.run_paths).
+RUN_FILES = (LOCK_NAME, run_state.UNFINISHED, run_state.DONE, "config.json", "reconstruct.log", "metrics.json",
+             "report.html", "material.json", "mesh.obj", "mesh.mtl", CHECKPOINT, "cache/records",
+             *(f"textures/{n}.{e}" for n in TEXTURE_CHANNELS for e in ("exr", "png")),
+             *(f"textures/{n}" for n in ("evidence.exr", "views.exr", "uncertainty.exr", "coverage.png")))
+
+
 def check_run_dir(out: Path, cfg: FitConfig | None, resume: bool, load: bool = True) -> dict | None:
+    """The checkpoint to continue (`resume`) or None (a new run); InputError where `out` cannot be that.
+    --resume on a directory without a checkpoint that holds nothing or only a run's early files (killed
+    before its first checkpoint, or before the directory was even made) starts from scratch."""
     ckpt = out / CHECKPOINT
+    if out.is_dir():
+        for rel in RUN_FILES:
+            refuse_links(out, rel)
     if resume:
         if not ckpt.is_file():
-            if _started_without_checkpoint(out):
+            if not out.exists() or not any(out.iterdir()) or _started_without_checkpoint(out):
                 return None  # killed before its first checkpoint: nothing to continue, start again
             raise InputError(ckpt, "no checkpoint to resume from", expected="a run started by polarface reconstruct")
         if not load:
@@ -139,6 +155,10 @@ def reconstruct(capture_path, out, cfg: FitConfig, *, resume: bool = False, prog
         out.mkdir(parents=True, exist_ok=True)
         with claim_run_dir(out), stop_on_signals() as stopper:
             state = check_run_dir(out, cfg, resume)  # again, now that no one else can write it
+            remove_stale_partials(out)  # what a killed writer left (`.<name>.<pid>.partial`, its pid gone)
+            if resume and state is None:
+                print(f"polarface: {out}: no checkpoint to resume yet (the run stopped before its first one): "
+                      "starting it from scratch", file=sys.stderr)
             capture = (capture_path if isinstance(capture_path, Capture)
                        else load_capture(capture_path, allow_outside_paths=allow_outside_paths))
             handler = _logger(out)
@@ -147,10 +167,16 @@ def reconstruct(capture_path, out, cfg: FitConfig, *, resume: bool = False, prog
             try:
                 metrics = _reconstruct(capture, out, cfg, state, progress, stop_after_iterations, stopper,
                                        on_stage or (lambda _text: None), cast_workers)
-                if report:
+                if report:  # after DONE (the report reads the finished run), written atomically
                     from polarface.report.page import write_report
 
-                    write_report(out, capture_path if not isinstance(capture_path, Capture) else capture.manifest.path)
+                    try:
+                        write_report(out, capture_path if not isinstance(capture_path, Capture)
+                                     else capture.manifest.path)
+                    except OSError as e:
+                        raise OutputError(e.filename or out / "report.html", f"{e.strerror or e}; the run itself "
+                                          f"is finished: free space, then write the report with `polarface report "
+                                          f"{out}`") from None
                 return metrics
             finally:
                 log.removeHandler(handler)
@@ -160,7 +186,7 @@ def reconstruct(capture_path, out, cfg: FitConfig, *, resume: bool = False, prog
         if stop is not None:
             raise StopRequested(stop.signum, f"{out}: {stop}; the checkpoint {out / CHECKPOINT} is saved: continue "
                                 f"with the same command plus --resume") from None
-        if isinstance(e, OSError):
+        if isinstance(e, OSError) and not isinstance(e, OutputError):
             where = e.filename or out
             raise OutputError(where, f"{e.strerror or e}; the last checkpoint ({out / CHECKPOINT}) is kept: free "
                               "space or fix permissions, then run the same command with --resume") from None
@@ -205,7 +231,7 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
         log.info("resuming at phase %d, level %d, iteration %d", start_phase, start_level, lstate.iteration)
 
     def save(phase_i, level_i, ls: LevelState):
-        save_checkpoint(out / CHECKPOINT, {
+        save_checkpoint(run_output(out, CHECKPOINT), {
             "config": asked.to_json(), "solver_choice": choice.to_json() if choice is not None else None,
             "phase": phase_i, "level": level_i, "variables": variables.state_dict(),
             "level_state": {"iteration": ls.iteration, "history": ls.history, "optimizer": ls.optimizer,
@@ -237,7 +263,7 @@ def _reconstruct(capture: Capture, out: Path, cfg: FitConfig, state: dict | None
         clipped: dict[int, int] = {}
         records = build_capture_records(capture, ids, CastOptions(silhouette_band=cfg.silhouette_band,
                                                                   drop_clipped=cfg.drop_clipped),
-                                        use_attenuation=cfg.use_attenuation, cache_dir=out / "cache" / "records",
+                                        use_attenuation=cfg.use_attenuation, cache_dir=run_output(out, "cache/records", folder=True),
                                         progress=progress, caster=caster, clipped=clipped, workers=cast_workers)
         if cfg.records_on == "device":  # else they stay on the host; each batch's are copied over (level_data)
             records = records.to(device)
@@ -456,7 +482,7 @@ def _write_outputs(capture: Capture, out: Path, cfg: FitConfig, variables: FitVa
 
     write_evidence(out, evidence, cfg.coverage_min_evidence, filled=filled, views=views, uncertainty=uncertainty)
     m = capture.manifest
-    write_material(out / "material.json", MaterialFile(
+    write_material(run_output(out, "material.json"), MaterialFile(
         roughness_blend=float(variables.tensors["roughness_blend"].detach()), lobe_exponents=tuple(cfg.lobe_exponents),
         lobes_normalized=cfg.lobes_normalized, f0=cfg.f0,
         diffuse_scale_parallel=tuple(float(x) for x in variables.tensors["diffuse_scale_parallel"].detach()),

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from polarface.capture.capture_folder import enclosing_capture, refuse_output_inside_capture
 from polarface.capture.manifest import load_manifest
+from polarface.errors import InputError
 from polarface.io.colour import linear_to_srgb
 from polarface.io.images import write_exr, write_png
 from polarface.progress import progress as progress_bar
@@ -20,6 +22,15 @@ def render_request(run_dir, cameras, out, *, device="cpu", progress=True, filter
     run = read_run_dir(run_dir)  # refuses an unfinished reconstruction
     manifest = load_manifest(cameras, scene_scale=run.material.scene_scale, require_files=False,
                              allow_outside_paths=allow_outside_paths)
+    for cap in {manifest.root if (manifest.root / "capture.json").is_file() else None, enclosing_capture(out)} - {None}:
+        refuse_output_inside_capture(out, cap, "render output folder")  # the request's capture, or any capture
+    first = {}
+    for frame in manifest.frames:  # one set of output files a frame: two frames of one stem would overwrite
+        other = first.setdefault(frame.stem, frame)
+        if other is not frame:
+            raise InputError(manifest.path, f"frames {other.index} ({other.name}) and {frame.index} ({frame.name}) "
+                             f"would both be rendered to {frame.stem}.exr/.png", frame=frame.index, key="file_path",
+                             expected="a different file name (stem) for every frame of a render request")
     scene = scene_from_run(run, device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

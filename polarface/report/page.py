@@ -16,10 +16,12 @@ import numpy as np
 from polarface.capture.frame_images import load_frame_image
 from polarface.errors import InputError
 from polarface.geometry.capture_geometry import load_capture
+from polarface.io.atomic import write_text_atomic
 from polarface.io.colour import linear_to_srgb
 from polarface.io.eval_scores import EvalReport
 from polarface.io.images import read_image
 from polarface.io.run_metrics import RunMetrics
+from polarface.io.run_paths import run_output
 from polarface.report import figures
 from polarface.rundir import read_run_dir
 
@@ -181,6 +183,6 @@ def write_report(run_dir, capture=None, *, extra_sections: list[tuple[str, str]]
     parts += ["<h2>Time and memory</h2>", _time_section(metrics)]
     page = f'<!doctype html><html lang="en"><head><meta charset="utf-8"><title>polarface report: {html.escape(run_dir.name)}</title>' \
            f"<style>{CSS}</style></head><body>{''.join(parts)}</body></html>\n"
-    out = Path(out) if out is not None else run_dir / "report.html"
-    out.write_text(page, encoding="utf-8")
+    out = Path(out) if out is not None else run_output(run_dir, "report.html")
+    write_text_atomic(out, page)  # never a truncated page under its name (a full disk keeps the previous one)
     return out
