@@ -51,6 +51,30 @@ def test_captures_from_patterns_lists_and_paths(captures, tmp_path):
     assert len(set(run_names([Path("/x/head"), Path("/y/head")]))) == 2
 
 
+def test_the_driver_echoes_stages_shorter_than_its_poll(tmp_path):
+    """Stages a task passes through between two polls of the driver are all echoed, in order, once; a
+    restarted task's stages after the 'worker lost' line (the status once kept only the latest stage, so
+    a short 'resuming from the checkpoint' was missed by a driver polling every 0.5 s)."""
+    from polarface.jobs.batch import _echo_stage, _Status
+
+    spec = RunSpec("cap", str(tmp_path / "run"), str(tmp_path / "state"))
+    (tmp_path / "state").mkdir()
+    seen, last = [], {}
+    first = _Status(spec, starts=1)
+    for stage in ("inspecting", "ray casting (diffuse)", "level 1 of 6"):
+        first.set(stage)
+    _echo_stage("a", tmp_path / "state", last, seen.append, started=0.0)
+    _echo_stage("a", tmp_path / "state", last, seen.append, started=0.0)  # nothing new: nothing echoed
+    second = _Status(spec, starts=2)
+    for stage in ("inspecting", "resuming from the checkpoint", "level 2 of 6"):
+        second.set(stage)
+    _echo_stage("a", tmp_path / "state", last, seen.append, started=0.0)
+    stages = [ln.split(": ", 1)[1] for ln in seen]
+    assert stages[:3] == ["inspecting", "ray casting (diffuse)", "level 1 of 6"], seen
+    assert stages[3].startswith("worker lost; retried (start 2"), seen
+    assert stages[4:] == ["inspecting", "resuming from the checkpoint", "level 2 of 6"], seen
+
+
 def test_a_malformed_capture_fails_with_its_input_error_without_ray(captures, tmp_path):
     spec = RunSpec(str(captures / "c"), str(tmp_path / "c"), str(tmp_path / STATE_DIR / "c"))
     res = run_capture(spec)

@@ -128,6 +128,10 @@ def read_status(state_dir: Path) -> dict | None:
         return None
 
 
+#: how many of a task's latest stages status.json keeps (for the driver's echo)
+RECENT_STAGES = 16
+
+
 class _Status:
     def __init__(self, spec: RunSpec, starts: int):
         self.path = Path(spec.state_dir) / STATUS_NAME
@@ -136,7 +140,11 @@ class _Status:
                   "resumed_from": None}
 
     def set(self, stage: str, **kw) -> None:
-        self.d.update(stage=stage, updated=time.time(), **kw)
+        """The task's stage now; `recent` keeps the last RECENT_STAGES stages of this start, numbered, so
+        the driver, polling every `poll_seconds`, echoes a stage that lasted less than that too."""
+        seq = self.d.get("seq", 0) + 1
+        recent = [*self.d.get("recent", []), [seq, stage]][-RECENT_STAGES:]
+        self.d.update(stage=stage, seq=seq, recent=recent, updated=time.time(), **kw)
         write_json_atomic(self.path, self.d)
 
 
@@ -486,13 +494,16 @@ def _echo_stage(name: str, state_dir: Path, last_seen: dict, echo, started: floa
     s = read_status(state_dir)
     if not s or s.get("state") in TERMINAL or s.get("updated", 0) < started - 1.0:
         return  # no status (yet, or ROOT not shared), a final one (the result says it), or one from before this batch
-    key = (s.get("starts"), s.get("stage"))
-    if last_seen.get(name) == key:
-        return
-    if last_seen.get(name) and last_seen[name][0] != key[0]:
-        echo(_line(name, f"worker lost; retried (start {s.get('starts')} on {s.get('host')})"))
-    last_seen[name] = key
-    echo(_line(name, str(s.get("stage"))))
+    starts, seen = s.get("starts"), last_seen.get(name)
+    if seen and seen[0] != starts:
+        echo(_line(name, f"worker lost; retried (start {starts} on {s.get('host')})"))
+    after = seen[1] if seen and seen[0] == starts else 0
+    recent = s.get("recent") if isinstance(s.get("recent"), list) else [[s.get("seq", 1), s.get("stage")]]
+    for item in recent:
+        if isinstance(item, list) and len(item) == 2 and isinstance(item[0], int) and item[0] > after:
+            echo(_line(name, str(item[1])))
+            after = item[0]
+    last_seen[name] = (starts, after)
 
 
 def _write_batch(path: Path, root: Path, entries: dict, opts: BatchOptions, gpus, storage: str,
