@@ -228,6 +228,19 @@ def test_render_refuses_two_request_frames_of_one_stem(synthetic_tiny_capture, t
     assert not out.exists() or not any(out.iterdir())
 
 
+def test_evaluate_refuses_a_request_with_two_frames_of_one_stem_before_rendering(synthetic_tiny_capture, tmp_path,
+                                                                                   capsys):
+    """evaluate --requests renders each request frame to <stem>.exr/.png as render does: the same refusal,
+    before anything (held-out frames included) is rendered."""
+    req = _request(tmp_path / "req", synthetic_tiny_capture, ["a/view.png", "b/view.png"])
+    out = tmp_path / "eval"
+    rc = main(["evaluate", str(synthetic_tiny_capture / "ground_truth"), str(synthetic_tiny_capture),
+               "--out", str(out), "--requests", str(req), "--quiet"])
+    line = _one_line(capsys.readouterr().err)
+    assert rc == 2 and "a/view.png" in line and "b/view.png" in line, line
+    assert not out.exists() or not any(out.iterdir())
+
+
 # ----------------------------------------------------------------------- 6: report.html is atomic
 
 

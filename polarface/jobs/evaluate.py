@@ -29,6 +29,7 @@ from polarface.io.atomic import write_text_atomic
 from polarface.io.eval_scores import EvalMeans, EvalReport, FrameScore, GroupMeans
 from polarface.io.images import write_exr, write_png
 from polarface.io.run_paths import refuse_links, run_output
+from polarface.jobs.render_request import refuse_shared_stems
 from polarface.progress import progress as progress_bar
 from polarface.render.frames import render_frame, scene_from_run
 from polarface.rundir import read_run_dir
@@ -124,6 +125,11 @@ def evaluate_run(run_dir, capture, *, out_dir=None, json_path=None, device="cpu"
         if not val:
             raise InputError(manifest.path, f"none of the val frames is named {sorted(wanted)}", key="split")
 
+    request_manifests = [(req, load_manifest(req, scene_scale=scale, require_files=False,
+                                             allow_outside_paths=allow_outside_paths)) for req in requests]
+    for _, rm in request_manifests:  # before anything is rendered
+        refuse_shared_stems(rm)
+
     in_run = out_dir is None  # RUN/eval: the run directory's folders must not lead elsewhere (io.run_paths)
 
     def folder(rel: str | Path = "") -> Path:
@@ -180,8 +186,7 @@ def evaluate_run(run_dir, capture, *, out_dir=None, json_path=None, device="cpu"
 
     renders: list[str] = []
     used: set[str] = set()
-    for req in requests:
-        rm = load_manifest(req, scene_scale=scale, require_files=False, allow_outside_paths=allow_outside_paths)
+    for req, rm in request_manifests:
         rdir = folder(Path("requests", _request_name(Path(req), used)))
         r_int = rm.light_intensity(default=run.material.light_intensity)
         for frame in progress_bar(rm.frames, desc=f"rendering {Path(req).name}", unit="frame",

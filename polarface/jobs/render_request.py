@@ -24,13 +24,7 @@ def render_request(run_dir, cameras, out, *, device="cpu", progress=True, filter
                              allow_outside_paths=allow_outside_paths)
     for cap in {manifest.root if (manifest.root / "capture.json").is_file() else None, enclosing_capture(out)} - {None}:
         refuse_output_inside_capture(out, cap, "render output folder")  # the request's capture, or any capture
-    first = {}
-    for frame in manifest.frames:  # one set of output files a frame: two frames of one stem would overwrite
-        other = first.setdefault(frame.stem, frame)
-        if other is not frame:
-            raise InputError(manifest.path, f"frames {other.index} ({other.name}) and {frame.index} ({frame.name}) "
-                             f"would both be rendered to {frame.stem}.exr/.png", frame=frame.index, key="file_path",
-                             expected="a different file name (stem) for every frame of a render request")
+    refuse_shared_stems(manifest)
     scene = scene_from_run(run, device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -45,3 +39,15 @@ def render_request(run_dir, cameras, out, *, device="cpu", progress=True, filter
         write_png(out / f"{frame.stem}_mask.png", r.mask.astype(np.float32), bits=8)
         written.append(stem.with_suffix(".exr"))
     return written
+
+
+def refuse_shared_stems(manifest) -> None:
+    """One set of output files a frame (`<stem>.exr/.png/_mask.png`): two frames of a render request with
+    one stem would overwrite each other, so that is one InputError naming both (render and evaluate)."""
+    first = {}
+    for frame in manifest.frames:
+        other = first.setdefault(frame.stem, frame)
+        if other is not frame:
+            raise InputError(manifest.path, f"frames {other.index} ({other.name}) and {frame.index} ({frame.name}) "
+                             f"would both be rendered to {frame.stem}.exr/.png", frame=frame.index, key="file_path",
+                             expected="a different file name (stem) for every frame of a render request")
