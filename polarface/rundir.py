@@ -13,11 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from polarface.capture.manifest import MAX_LIGHT_INTENSITY
 from polarface.errors import InputError
 from polarface.geometry.mesh import Mesh
 from polarface.io.atomic import write_json_atomic
 from polarface.io.colour import linear_to_srgb, srgb_to_linear
-from polarface.io.image_header import check_image_header
+from polarface.io.image_header import MAX_IMAGE_SIDE, check_image_header
 from polarface.io.images import read_image, write_exr, write_png
 from polarface.io.json_file import read_json_object
 from polarface.io.meshes import write_mtl, write_obj
@@ -66,7 +67,8 @@ def read_material(path: Path) -> MaterialFile:
         raise InputError(path, "must be > 0", key="scene_scale" if out["scene_scale"] <= 0 else "light_intensity")
     for key, n in (("lobe_exponents", 2), ("diffuse_scale_parallel", 3)):
         v = d.get(key, list(getattr(default, key)))
-        a = np.asarray(v, dtype=np.float64) if isinstance(v, list) else None
+        numbers = isinstance(v, list) and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+        a = np.asarray(v, dtype=np.float64) if numbers else None
         if a is None or a.shape != (n,) or not np.all(np.isfinite(a)):
             raise InputError(path, f"{v!r} is not {n} numbers", key=key, expected=f"an array of {n} numbers")
         out[key] = tuple(float(x) for x in a)
@@ -74,8 +76,29 @@ def read_material(path: Path) -> MaterialFile:
     if not isinstance(ln, bool):
         raise InputError(path, f"{ln!r} is not a boolean", key="lobes_normalized", expected="true or false")
     out["lobes_normalized"] = ln
+    _check_material_ranges(path, out)
     out["texture_resolution"] = int(out["texture_resolution"])
     return MaterialFile(**out)
+
+
+MAX_LOBE_EXPONENT = 1e4  # a lobe narrower than this is a mirror; rendered values stay finite in float32
+
+
+def _check_material_ranges(path: Path, out: dict) -> None:
+    """material.json's numbers within what evaluate, render and export can use (one InputError naming the key)."""
+    for i, p in enumerate(out["lobe_exponents"]):
+        if not 0.0 < p <= MAX_LOBE_EXPONENT:
+            raise InputError(path, f"{p} is outside (0, {MAX_LOBE_EXPONENT:g}]", key=f"lobe_exponents[{i}]",
+                             expected="a Blinn-Phong exponent > 0")
+    if not 0.0 <= out["f0"] < 1.0:
+        raise InputError(path, f"{out['f0']} is outside [0, 1)", key="f0", expected="a Fresnel reflectance in [0, 1)")
+    if out["light_intensity"] > MAX_LIGHT_INTENSITY:
+        raise InputError(path, f"{out['light_intensity']:g} is too large", key="light_intensity",
+                         expected=f"at most {MAX_LIGHT_INTENSITY:g} (rendered values stay finite)")
+    r = out["texture_resolution"]
+    if r != int(r) or not 0 <= r <= MAX_IMAGE_SIDE:
+        raise InputError(path, f"{r} is not a texture size", key="texture_resolution",
+                         expected=f"an integer in [0, {MAX_IMAGE_SIDE}]")
 
 
 def write_material(path: Path, material: MaterialFile) -> None:

@@ -19,6 +19,7 @@ from polarface.io.image_header import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
 from polarface.io.json_file import read_json_object
 
 FORMAT = "polarface-capture/1"
+MAX_LIGHT_INTENSITY = 1e6  # the light's intensity (default 10): more would overflow rendered float32 values
 INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "k1", "k2", "k3", "p1", "p2")
 TOP_KEYS = {"format", "mesh", "color_space", "color_correction", "scene_scale", "light", "camera_model", "frames",
             *INTRINSIC_KEYS}
@@ -89,7 +90,7 @@ class _Reader:
     def fail(self, msg, key=None, frame=None, expected=None):
         raise InputError(self.path, msg, key=key, frame=frame, expected=expected)
 
-    def number(self, d: dict, key: str, default=None, frame=None, positive=False):
+    def number(self, d: dict, key: str, default=None, frame=None, positive=False, at_most=math.inf):
         if key not in d:
             if default is None:
                 self.fail("missing", key, frame, "a number")
@@ -101,6 +102,8 @@ class _Reader:
             self.fail(f"{v!r} is not finite", key, frame, "a finite number")
         if positive and v <= 0:
             self.fail(f"{v!r} is not positive", key, frame, "a number > 0")
+        if v > at_most:
+            self.fail(f"{v!r} is too large", key, frame, f"at most {at_most:g}")
         return float(v)
 
     def array(self, d: dict, key: str, shape: tuple, frame=None) -> np.ndarray:
@@ -232,7 +235,8 @@ def load_manifest(path: str | Path, *, scene_scale: float | None = None, mesh_la
         r.fail("is not an object", "light", expected="an object with intensity/color/offset/attenuation_map")
     _report_unknown(r, light_d, LIGHT_KEYS, "light")
     light = Light(
-        intensity=r.number(light_d, "intensity", positive=True) if "intensity" in light_d else None,
+        intensity=r.number(light_d, "intensity", positive=True, at_most=MAX_LIGHT_INTENSITY)
+        if "intensity" in light_d else None,
         color=r.array(light_d, "color", (3,)) if "color" in light_d else np.ones(3),
         offset=(r.array(light_d, "offset", (3,)) if "offset" in light_d else np.zeros(3)) * scale,
         attenuation_map=(r.file(root, light_d, "attenuation_map", must_exist=require_files)

@@ -3,20 +3,21 @@ or holds a key or value this version cannot take, is one InputError naming the f
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from polarface.config import BadConfigValue, FitConfig, UnknownConfigKey
 from polarface.errors import InputError
+from polarface.io.json_file import parse_json
 
 EXPECTED = "a config.json written by polarface reconstruct"
 
 
 def read_config(path: str | Path) -> FitConfig:
     try:
-        d = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as e:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
         raise InputError(path, f"cannot be read as JSON ({e})", expected=EXPECTED) from None
+    d = parse_json(path, text)
     if not isinstance(d, dict):
         raise InputError(path, "is not a JSON object", expected=EXPECTED)
     try:

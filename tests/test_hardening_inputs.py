@@ -1,0 +1,178 @@
+"""Hardening (docs/reliability.md): image headers checked in the format the bytes say, memory within the
+stated limits (images, OBJ), a full disk while writing a checkpoint or the record cache, hostile numbers
+in the JSON files, and the viewer's server. Each test builds the hostile file or state itself."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from polarface.capture.manifest import load_manifest
+from polarface.cli import main
+from polarface.errors import InputError
+from polarface.io.images import write_png
+
+W, H = 8, 6
+QUAD_OBJ = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 4/4\n"
+BIG = "__BIG__"  # a placeholder in JSON text for a number json.dumps cannot write (a 5000-digit integer)
+
+
+def _one_line(e: BaseException) -> str:
+    msg = str(e)
+    assert msg and "\n" not in msg, repr(msg)
+    return msg
+
+
+def _capture(root: Path, doc_edit=None) -> Path:
+    """A valid one-frame capture (8x6 PNG, a quad); `doc_edit(doc)` changes its capture.json first."""
+    (root / "images").mkdir(parents=True, exist_ok=True)
+    (root / "mesh.obj").write_text(QUAD_OBJ)
+    write_png(root / "images/f0.png", np.full((H, W, 3), 0.5, np.float32), bits=8)
+    m = np.eye(4)
+    m[2, 3] = 3.0
+    doc = {"format": "polarface-capture/1", "mesh": "mesh.obj", "fl_x": 10.0, "cx": 4.0, "w": W, "h": H,
+           "scene_scale": 1.0, "light": {"intensity": 10.0},
+           "frames": [{"file_path": "images/f0.png", "transform_matrix": m.tolist(), "polarization": "cross",
+                       "exposure": 1.0}]}
+    if doc_edit is not None:
+        doc_edit(doc)
+    (root / "capture.json").write_text(json.dumps(doc))
+    return root / "capture.json"
+
+
+_PROBE = textwrap.dedent("""
+    import sys
+    from polarface.errors import InputError
+    from polarface.peak_memory import peak_rss_mb
+    what, path = sys.argv[1], sys.argv[2]
+    if what == "frame":
+        from polarface.capture.frame_images import load_frame_image
+        from polarface.capture.manifest import load_manifest
+        m = load_manifest(path)
+        run = lambda: load_frame_image(m, m.frames[0])
+    elif what == "textures":
+        from polarface.rundir import read_textures
+        run = lambda: read_textures(path)
+    elif what == "mesh":
+        from polarface.io.meshes import load_mesh
+        run = lambda: print("faces", len(load_mesh(path).faces))
+    else:
+        from polarface.io.images import read_image
+        run = lambda: read_image(path)
+    before = peak_rss_mb()
+    try:
+        run()
+        print("loaded")
+    except InputError as e:
+        print("refused", e)
+    print(peak_rss_mb() - before)
+""")
+
+
+def _probe(what: str, path: Path) -> tuple[str, float]:
+    """Run the reader in a subprocess: (its first line, the growth of its peak RSS in MB)."""
+    out = subprocess.run([sys.executable, "-c", _PROBE, what, str(path)], capture_output=True, text=True, timeout=120,
+                         check=False, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    lines = out.stdout.strip().splitlines()
+    assert out.returncode == 0 and lines, out
+    return lines[0], float(lines[-1])
+
+
+# --------------------------------------------------------------------------------------- hostile numbers
+
+DEEP = "[" * 100_000 + "]" * 100_000
+
+
+@pytest.fixture
+def material_run(synthetic_tiny_capture, tmp_path) -> Path:
+    """A copy of the tiny capture's ground-truth run directory (finished, small)."""
+    run = tmp_path / "run"
+    shutil.copytree(synthetic_tiny_capture / "ground_truth", run)
+    return run
+
+
+def _edit_material(run: Path, **values) -> None:
+    d = json.loads((run / "material.json").read_text())
+    d.update(values)
+    text = json.dumps(d)
+    for v in values.values():
+        if isinstance(v, str) and v.startswith(BIG):
+            text = text.replace(json.dumps(v), v.removeprefix(BIG))
+    (run / "material.json").write_text(text)
+
+
+@pytest.mark.parametrize("which", ["capture.json", "material.json", "metrics.json", "config.json"])
+def test_deeply_nested_json_is_one_input_error_naming_the_file(tmp_path, which):
+    from polarface.io.config_file import read_config
+    from polarface.io.run_metrics import RunMetrics
+    from polarface.rundir import read_material
+
+    path = tmp_path / which
+    path.write_text('{"format": ' + DEEP + "}")
+    reader = {"capture.json": load_manifest, "material.json": read_material, "metrics.json": RunMetrics.read,
+              "config.json": read_config}[which]
+    with pytest.raises(InputError, match=r"nested too deeply") as e:
+        reader(path)
+    assert e.value.file == str(path) and _one_line(e.value)
+
+
+def _big(doc: dict, where: str, key: str) -> None:
+    target = doc["frames"][0] if where == "frame" else doc
+    if key == "transform_matrix":
+        target[key][0][3] = BIG
+    else:
+        target[key] = BIG
+
+
+@pytest.mark.parametrize("digits", [400, 5000])
+@pytest.mark.parametrize("where, key", [("top", "w"), ("top", "fl_x"), ("top", "cx"), ("top", "scene_scale"),
+                                        ("frame", "exposure"), ("frame", "transform_matrix")])
+def test_huge_integers_in_capture_json_are_one_line_naming_the_key(tmp_path, digits, where, key):
+    cap = _capture(tmp_path / "cap", lambda d: _big(d, where, key))
+    cap.write_text(cap.read_text().replace(json.dumps(BIG), "9" * digits))
+    with pytest.raises(InputError) as e:
+        load_manifest(cap)
+    assert e.value.key == key and _one_line(e.value)
+    assert f"an integer of {digits} digits" in str(e.value) or key == "transform_matrix", e.value
+
+
+@pytest.mark.parametrize("digits", [400, 5000])
+def test_huge_texture_resolution_is_one_line_in_every_command(material_run, tmp_path, capsys, digits):
+    from polarface.rundir import read_run_dir
+
+    _edit_material(material_run, texture_resolution=BIG + "9" * digits)
+    with pytest.raises(InputError) as e:
+        read_run_dir(material_run)  # what evaluate, render, export, view and report read the run with
+    assert e.value.key == "texture_resolution" and _one_line(e.value)
+    rc = main(["export", str(material_run), "--format", "gltf", "--out", str(tmp_path / "head.glb")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "texture_resolution" in err and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("key, value", [("lobe_exponents", [0.0, 48.0]), ("lobe_exponents", [12.0, -48.0]),
+                                        ("f0", 1.0), ("f0", -0.01), ("light_intensity", 1e308),
+                                        ("texture_resolution", 10**12), ("texture_resolution", 64.5)])
+def test_material_numbers_out_of_range_are_refused_where_it_is_read(material_run, key, value):
+    from polarface.export.maps import load_asset
+    from polarface.rundir import read_run_dir
+
+    _edit_material(material_run, **{key: value})
+    for reader in (read_run_dir, load_asset):  # evaluate / render / view read it with the first, export the second
+        with pytest.raises(InputError) as e:
+            reader(material_run)
+        assert e.value.key is not None and e.value.key.startswith(key) and _one_line(e.value), e.value
+
+
+def test_render_request_light_intensity_is_bounded(tmp_path):
+    cap = _capture(tmp_path / "cap", lambda d: d["light"].update(intensity=1e308))
+    with pytest.raises(InputError) as e:
+        load_manifest(cap)
+    assert e.value.key == "intensity" and "too large" in _one_line(e.value)
