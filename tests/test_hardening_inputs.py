@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import struct
 import subprocess
 import sys
 import textwrap
@@ -18,7 +19,8 @@ import pytest
 from polarface.capture.manifest import load_manifest
 from polarface.cli import main
 from polarface.errors import InputError
-from polarface.io.images import write_png
+from polarface.io import images
+from polarface.io.images import read_image, write_jpeg, write_png
 
 W, H = 8, 6
 QUAD_OBJ = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 4/4\n"
@@ -84,6 +86,122 @@ def _probe(what: str, path: Path) -> tuple[str, float]:
     lines = out.stdout.strip().splitlines()
     assert out.returncode == 0 and lines, out
     return lines[0], float(lines[-1])
+
+
+# ------------------------------------------------------------------- image formats sniffed from their bytes
+
+
+def _jpeg_claiming(path: Path, w: int, h: int) -> None:
+    """A real 16x16 JPEG whose SOF0 segment is patched to say w x h."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name("src.jpg")
+    write_jpeg(tmp, np.full((16, 16, 3), 0.5, np.float32))
+    data = bytearray(tmp.read_bytes())
+    tmp.unlink()
+    at = data.index(b"\xff\xc0") + 5  # marker, length (2), precision (1), then height, width
+    data[at:at + 4] = struct.pack(">HH", h, w)
+    path.write_bytes(bytes(data))
+
+
+def _exr_claiming(path: Path, w: int, h: int, channels: int = 3) -> None:
+    """A real 4x4 EXR (`channels` float channels) whose data/display windows are patched to w x h."""
+    import OpenEXR
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    chans = {f"c{i:02d}": np.zeros((4, 4), np.float32) for i in range(channels)} if channels != 3 else \
+        {"RGB": np.zeros((4, 4, 3), np.float32)}
+    with OpenEXR.File(header, chans) as exr:
+        exr.write(str(path))
+    data = bytearray(path.read_bytes())
+    for name in (b"dataWindow", b"displayWindow"):
+        at = data.index(name + b"\0box2i\0") + len(name) + 7 + 4
+        data[at:at + 16] = struct.pack("<iiii", 0, 0, w - 1, h - 1)
+    path.write_bytes(bytes(data))
+
+
+def _tiff_claiming(path: Path, w: int, h: int) -> None:
+    """A little-endian TIFF header whose first directory says w x h (SubIFD: as a DNG's raw image)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ifd0 = struct.pack("<H", 3) + struct.pack("<HHII", 256, 4, 1, 16) + struct.pack("<HHII", 257, 4, 1, 16) \
+        + struct.pack("<HHII", 330, 4, 1, 8 + 2 + 36 + 4) + struct.pack("<I", 0)
+    sub = struct.pack("<H", 2) + struct.pack("<HHII", 256, 4, 1, w) + struct.pack("<HHII", 257, 4, 1, h) \
+        + struct.pack("<I", 0)
+    path.write_bytes(b"II*\0" + struct.pack("<I", 8) + ifd0 + sub + b"\0" * 64)
+
+
+def _webp_claiming(path: Path, w: int, h: int) -> None:
+    """A WebP whose VP8X chunk says a w x h canvas."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    vp8x = b"VP8X" + struct.pack("<I", 10) + b"\0\0\0\0" + (w - 1).to_bytes(3, "little") + (h - 1).to_bytes(3, "little")
+    path.write_bytes(b"RIFF" + struct.pack("<I", 4 + len(vp8x)) + b"WEBP" + vp8x)
+
+
+CLAIMING = {"jpeg": _jpeg_claiming, "exr": _exr_claiming, "tiff": _tiff_claiming, "webp": _webp_claiming}
+
+
+def _no_decode(*a, **k):
+    raise AssertionError("decoded although the header says the image is too large")
+
+
+@pytest.mark.parametrize("fmt", sorted(CLAIMING))
+@pytest.mark.parametrize("name", ["images/cross_video_0000.png", "raw/photo.dng"])
+def test_every_format_header_is_checked_whatever_the_file_is_called(tmp_path, monkeypatch, fmt, name):
+    path = tmp_path / name
+    CLAIMING[fmt](path, 40_000, 30_000)
+    for decoder in ("_read_png", "_read_exr", "_read_dng", "_read_pillow"):
+        monkeypatch.setattr(images, decoder, _no_decode)
+    with pytest.raises(InputError, match=r"40000x30000 pixels, too large to decode") as e:
+        read_image(path)
+    assert "DecompressionBomb" not in _one_line(e.value)
+
+
+def test_a_file_that_is_no_image_format_is_refused_before_decoding(tmp_path, monkeypatch):
+    path = tmp_path / "f0.png"
+    path.write_bytes(b"#!/bin/sh\necho this is not an image\n" * 4)
+    monkeypatch.setattr(images, "_read_png", _no_decode)
+    with pytest.raises(InputError, match=r"f0\.png: is not an image polarface reads"):
+        read_image(path)
+
+
+@pytest.mark.parametrize("case", ["frame_jpeg_16000x11000", "jpeg_20000", "texture_jpeg_32768"])
+def test_jpeg_named_png_refused_without_allocating(tmp_path, case):
+    if case == "frame_jpeg_16000x11000":  # a phone's frame dump: the manifest says 8x6
+        cap = _capture(tmp_path / "cap")
+        _jpeg_claiming(tmp_path / "cap/images/f0.png", 16_000, 11_000)
+        what, path, words = "frame", cap, "16000x11000 but the manifest says w=8, h=6"
+    elif case == "jpeg_20000":
+        path = tmp_path / "bomb.png"
+        _jpeg_claiming(path, 20_000, 20_000)
+        what, words = "image", "20000x20000 pixels, too large to decode"
+    else:  # a run directory's texture (no EXR beside it)
+        _jpeg_claiming(tmp_path / "run/textures/diffuse_albedo.png", 32_768, 32_768)
+        what, path, words = "textures", tmp_path / "run", "32768x32768 pixels, too large to decode"
+    line, grown = _probe(what, path)
+    assert line.startswith("refused") and words in line and "DecompressionBomb" not in line, line
+    assert grown < 64.0, f"peak RSS grew by {grown} MB while refusing {case}"
+
+
+def test_sparse_image_file_is_refused_before_it_is_read(tmp_path):
+    """An 8x6 PNG followed by 2 GB of zeros (a sparse file: nothing on disk)."""
+    path = tmp_path / "f0.png"
+    write_png(path, np.full((H, W, 3), 0.5, np.float32), bits=8)
+    os.truncate(path, 2 << 30)
+    line, grown = _probe("image", path)
+    assert line.startswith("refused") and f"file is {2 << 30} bytes for a 8x6 PNG image" in line, line
+    assert grown < 64.0, f"peak RSS grew by {grown} MB"
+
+
+def test_decoded_size_over_the_memory_cap_is_refused(tmp_path, monkeypatch):
+    """10000 x 10000 pixels is within the pixel limit, but 16 float channels of it are 6.4 GB."""
+    from polarface.io.image_header import MAX_DECODED_BYTES
+
+    path = tmp_path / "deep.exr"
+    _exr_claiming(path, 10_000, 10_000, channels=16)
+    assert 10_000 * 10_000 * 16 * 4 > MAX_DECODED_BYTES
+    monkeypatch.setattr(images, "_read_exr", _no_decode)
+    with pytest.raises(InputError, match=r"16 channels would take 6103 MiB decoded"):
+        read_image(path)
 
 
 # --------------------------------------------------------------------------------------- hostile numbers

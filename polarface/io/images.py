@@ -21,7 +21,7 @@ import numpy as np
 
 from polarface.errors import InputError
 from polarface.io.atomic import atomic_path, write_bytes_atomic
-from polarface.io.image_header import check_image_header
+from polarface.io.image_header import check_image_header, pillow_image
 
 PNG_SUFFIXES = (".png",)
 JPEG_SUFFIXES = (".jpg", ".jpeg")
@@ -117,7 +117,7 @@ def _read_png(path: Path) -> Image:
 
 def _png_orientation(path: Path) -> int:
     """The EXIF orientation (1..8) of a PNG's eXIf chunk, 1 if it has none (OpenCV ignores it)."""
-    from PIL import Image as PILImage
+    PILImage = pillow_image()  # noqa: N806
 
     try:
         with PILImage.open(path) as im:  # reads the chunks before the image data only
@@ -203,8 +203,9 @@ def _read_heif_deep(path: Path) -> Image | None:
 
 def _read_pillow(path: Path, heif: bool) -> Image:
     """Decode a JPEG or HEIC/HEIF with Pillow, applying the EXIF orientation."""
-    from PIL import Image as PILImage
     from PIL import ImageOps, UnidentifiedImageError
+
+    PILImage = pillow_image()  # noqa: N806
 
     if heif:
         _register_heif(path)
