@@ -21,6 +21,7 @@ from polarface.cli import main
 from polarface.errors import InputError
 from polarface.io import images
 from polarface.io.images import read_image, write_jpeg, write_png
+from polarface.io.meshes import load_mesh
 
 W, H = 8, 6
 QUAD_OBJ = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 4/4\n"
@@ -202,6 +203,73 @@ def test_decoded_size_over_the_memory_cap_is_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(images, "_read_exr", _no_decode)
     with pytest.raises(InputError, match=r"16 channels would take 6103 MiB decoded"):
         read_image(path)
+
+
+# -------------------------------------------------------------------------------- OBJ within its limits
+
+
+def _grid_obj(path: Path, n: int) -> tuple[int, int]:
+    """An n x n grid of vertices with UVs and normals, two triangles a cell: (vertex lines, triangles)."""
+    k = np.arange(n * n).reshape(n, n) + 1
+    a, b, c, d = k[:-1, :-1].ravel(), k[:-1, 1:].ravel(), k[1:, 1:].ravel(), k[1:, :-1].ravel()
+    tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    xy = np.stack(np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n)), -1).reshape(-1, 2)
+    with open(path, "w") as f:
+        f.writelines(f"v {x:.6f} {y:.6f} 0\n" for x, y in xy)
+        f.writelines(f"vt {x:.6f} {y:.6f}\n" for x, y in xy)
+        f.writelines("vn 0 0 1\n" for _ in range(len(xy)))
+        f.writelines(f"f {p}/{p}/{p} {q}/{q}/{q} {r}/{r}/{r}\n" for p, q, r in tris)
+    return 3 * len(xy), len(tris)
+
+
+def test_obj_reading_stays_within_its_stated_bytes_and_the_limits_fit(tmp_path):
+    from polarface.io.mesh_limits import (
+        MAX_MESH_FACES,
+        MAX_MESH_READ_BYTES,
+        MAX_MESH_VERTICES,
+        OBJ_BYTES_PER_FACE,
+        OBJ_BYTES_PER_VERTEX,
+    )
+
+    # a mesh at the limits can be read within the stated memory
+    assert MAX_MESH_FACES * OBJ_BYTES_PER_FACE + 3 * MAX_MESH_VERTICES * OBJ_BYTES_PER_VERTEX <= MAX_MESH_READ_BYTES
+    path = tmp_path / "grid.obj"
+    vertex_lines, triangles = _grid_obj(path, 300)
+    line, grown = _probe("mesh", path)
+    assert line == f"faces {triangles}", line
+    bound = (triangles * OBJ_BYTES_PER_FACE + vertex_lines * OBJ_BYTES_PER_VERTEX) / 2**20
+    assert grown <= bound, f"reading {triangles} triangles took {grown:.0f} MB, more than the stated {bound:.0f} MB"
+
+
+def test_sparse_obj_of_nul_bytes_is_refused_at_once(tmp_path):
+    path = tmp_path / "mesh.obj"
+    path.write_text(QUAD_OBJ)
+    os.truncate(path, 2 << 30)  # 2 GB of NUL bytes after the quad (sparse: nothing on disk)
+    line, grown = _probe("mesh", path)
+    assert line.startswith("refused") and "line 10: holds a NUL byte, not OBJ text" in line, line
+    assert grown < 64.0, f"peak RSS grew by {grown} MB"
+
+
+def test_obj_nul_padding_after_the_last_line_is_still_read(tmp_path):
+    (tmp_path / "m.obj").write_bytes(QUAD_OBJ.encode() + b"\n\0")  # as ZBrush ends its files
+    assert load_mesh(tmp_path / "m.obj").faces.shape == (2, 3)
+
+
+def test_obj_n_gons_count_their_triangles_against_the_limit(tmp_path, monkeypatch):
+    from polarface.io.meshes import obj
+
+    monkeypatch.setattr(obj, "MAX_MESH_FACES", 3)
+    (tmp_path / "m.obj").write_text(QUAD_OBJ.replace("f 1/1 2/2 3/3 4/4", "f 1/1 2/2 3/3 4/4 1/1 2/2"))
+    with pytest.raises(InputError, match=r"triangle count 4 exceeds the limit"):
+        load_mesh(tmp_path / "m.obj")
+
+
+@pytest.mark.parametrize("index", ["1" + "0" * 29, "-" + "9" * 40])
+def test_obj_face_index_beyond_any_limit_is_one_line(tmp_path, index):
+    (tmp_path / "m.obj").write_text(QUAD_OBJ + f"f 1/1 2/2 {index}/3\n")
+    with pytest.raises(InputError, match=r"m\.obj.*line 10: cannot parse") as e:
+        load_mesh(tmp_path / "m.obj")
+    _one_line(e.value)
 
 
 # --------------------------------------------------------------------------------------- hostile numbers

@@ -1,6 +1,6 @@
 """Stated limits on the meshes polarface reads, checked before (or while) a file is parsed.
 
-The paper's face meshes have ~10^5-10^6 triangles; the limits leave ample room and stop a crafted
+The paper's face meshes have ~10^5-10^6 triangles; the limits leave ample room (16x) and stop a crafted
 file (a PLY header announcing 10^12 faces, a glTF accessor `count` without data behind it, a
 multi-gigabyte OBJ) before it allocates. Every refusal is an `InputError` naming the file.
 """
@@ -12,8 +12,14 @@ from pathlib import Path
 from polarface.errors import InputError
 
 MAX_MESH_FILE_BYTES = 4 << 30  # 4 GiB on disk
-MAX_MESH_VERTICES = 1 << 25  # 33.5 M positions / UVs / normals (each)
-MAX_MESH_FACES = 1 << 25  # 33.5 M polygons or triangles
+MAX_MESH_VERTICES = 1 << 24  # 16.8 M positions / UVs / normals (each)
+MAX_MESH_FACES = 1 << 24  # 16.8 M polygons, and triangles once they are fan-triangulated
+# What reading an OBJ takes at most (peak, measured by tests/test_hardening_inputs.py): per triangle (its
+# corners' indices while parsing; faces, corner UVs and normals as the RawMesh holds them) and per v/vt/vn
+# line. At the limits: 2^24 * 300 + 3 * 2^24 * 100 bytes = 9.4 GB at most, within MAX_MESH_READ_BYTES.
+OBJ_BYTES_PER_FACE = 300
+OBJ_BYTES_PER_VERTEX = 100
+MAX_MESH_READ_BYTES = 10 << 30  # the memory a mesh within the limits may take to read (10 GiB)
 _PLY_HEADER_BYTES = 1 << 16
 
 
