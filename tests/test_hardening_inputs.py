@@ -4,6 +4,8 @@ in the JSON files, and the viewer's server. Each test builds the hostile file or
 
 from __future__ import annotations
 
+import errno
+import io
 import json
 import os
 import shutil
@@ -15,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from polarface.capture.manifest import load_manifest
 from polarface.cli import main
@@ -22,6 +25,7 @@ from polarface.errors import InputError
 from polarface.io import images
 from polarface.io.images import read_image, write_jpeg, write_png
 from polarface.io.meshes import load_mesh
+from polarface.optim.checkpoint import load_checkpoint, save_checkpoint
 
 W, H = 8, 6
 QUAD_OBJ = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 4/4\n"
@@ -270,6 +274,78 @@ def test_obj_face_index_beyond_any_limit_is_one_line(tmp_path, index):
     with pytest.raises(InputError, match=r"m\.obj.*line 10: cannot parse") as e:
         load_mesh(tmp_path / "m.obj")
     _one_line(e.value)
+
+
+# ---------------------------------------------------------------------------------------------- disk full
+
+
+def _failing_torch_save(how: str):
+    """torch.save writing a few bytes, then failing as a full disk makes it fail."""
+    def save(obj, f, *a, **k):
+        out = open(f, "wb") if isinstance(f, str | Path) else f  # noqa: SIM115
+        out.write(b"PK\x03\x04 half a checkpoint")
+        if how == "oserror":
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        if how == "torch_with_context":  # what torch raises when the file object's write fails
+            try:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            except OSError:
+                raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 704 vs 598") from None
+        raise RuntimeError("[enforce fail at inline_container.cc:672] . PytorchStreamWriter failed writing file "
+                           "data/0: file write failed")
+    return save
+
+
+@pytest.mark.parametrize("how", ["oserror", "torch_with_context", "torch_bare"])
+def test_disk_full_while_writing_a_checkpoint_is_an_oserror_naming_it(tmp_path, monkeypatch, how):
+    ckpt = tmp_path / "run" / "checkpoints" / "latest.pt"
+    save_checkpoint(ckpt, {"level": 1})
+    monkeypatch.setattr(torch, "save", _failing_torch_save(how))
+    with pytest.raises(OSError) as e:
+        save_checkpoint(ckpt, {"level": 2})
+    assert e.value.filename == str(ckpt), e.value
+    assert e.value.errno == (errno.EIO if how == "torch_bare" else errno.ENOSPC)
+    if how == "torch_bare":
+        assert "disk full" in str(e.value), e.value
+    monkeypatch.undo()
+    assert load_checkpoint(ckpt)["level"] == 1  # the previous checkpoint, intact
+    assert sorted(p.name for p in ckpt.parent.iterdir()) == ["latest.pt"]
+
+
+def test_reconstruct_with_a_full_disk_at_its_first_checkpoint_is_one_line(tmp_path, monkeypatch, capsys):
+    cap = _capture(tmp_path / "cap")
+    monkeypatch.setattr(torch, "save", _failing_torch_save("torch_with_context"))
+    run = tmp_path / "run"
+    rc = main(["reconstruct", str(cap), "--out", str(run), "--preset", "smoke", "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 3 and len(err.splitlines()) == 1 and "unexpected" not in err, err
+    assert f"{run / 'checkpoints' / 'latest.pt'}: No space left on device" in err and "--resume" in err, err
+
+
+def test_record_cache_write_failure_leaves_no_temporary_file(tmp_path, monkeypatch):
+    from polarface.geometry.capture_geometry import load_capture
+    from polarface.geometry.capture_records import build_capture_records
+
+    capture = load_capture(_capture(tmp_path / "cap"))
+    real_save = np.save
+
+    def half_then_full(file, arr, *a, **k):
+        buf = io.BytesIO()
+        real_save(buf, arr, *a, **k)
+        out = open(file, "wb") if isinstance(file, str | Path) else file  # noqa: SIM115
+        out.write(buf.getvalue()[: len(buf.getvalue()) // 2])
+        out.flush()
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(np, "save", half_then_full)
+    cache = tmp_path / "run" / "cache" / "records"
+    with pytest.raises(OSError) as e:
+        build_capture_records(capture, [0], cache_dir=cache, progress=False)
+    assert e.value.errno == errno.ENOSPC
+    left = sorted(p.name for p in cache.iterdir())
+    assert not [n for n in left if "tmp" in n or "partial" in n or n.endswith(".npy")], left
+    monkeypatch.undo()
+    records = build_capture_records(capture, [0], cache_dir=cache, progress=False)  # cast again, cached
+    assert sorted(p.suffix for p in cache.iterdir()) == [".json", ".npy"] and records is not None
 
 
 # --------------------------------------------------------------------------------------- hostile numbers

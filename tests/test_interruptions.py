@@ -10,6 +10,7 @@ resume that finishes with the same textures."""
 from __future__ import annotations
 
 import errno
+import io
 import os
 import random
 import signal
@@ -295,10 +296,10 @@ def test_full_disk_during_a_checkpoint_keeps_the_previous_one(synthetic_tiny_cap
     def failing_save(obj, f, *a, **k):
         calls["n"] += 1
         if calls["n"] == 30:  # mid-level in the diffuse step's second level
-            real_save(obj, f, *a, **k)
-            data = Path(f).read_bytes()
-            Path(f).write_bytes(data[: len(data) // 2])
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(f))
+            buf = io.BytesIO()
+            real_save(obj, buf, *a, **k)
+            f.write(buf.getvalue()[: len(buf.getvalue()) // 2])
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return real_save(obj, f, *a, **k)
     monkeypatch.setattr(torch, "save", failing_save)
     out = tmp_path / "run"

@@ -27,6 +27,7 @@ from polarface.geometry.records import (
     TriangleTables,
     build_frame_records,
 )
+from polarface.io.atomic import atomic_path, write_text_atomic
 from polarface.progress import progress as progress_bar
 
 log = logging.getLogger(__name__)
@@ -118,11 +119,11 @@ def _cached(cf: Path) -> tuple[np.ndarray | None, dict]:
 
 
 def _store(cf: Path, rec: np.ndarray, counts: dict) -> None:
-    tmp = cf.with_suffix(".tmp.npy")
-    np.save(tmp, rec)
-    cf.with_suffix(".json.tmp").write_text(json.dumps(counts))
-    cf.with_suffix(".json.tmp").replace(cf.with_suffix(".json"))
-    tmp.replace(cf)
+    """The frame's counts, then its records (the .npy last: it marks a complete entry), each written
+    atomically: a failed write (a full disk) leaves no temporary file behind."""
+    write_text_atomic(cf.with_suffix(".json"), json.dumps(counts))
+    with atomic_path(cf) as tmp, open(tmp, "wb") as f:
+        np.save(f, rec)
 
 
 def build_capture_records(capture: Capture, frame_ids: list[int], options: CastOptions = CastOptions(), *,

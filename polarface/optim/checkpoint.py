@@ -9,6 +9,7 @@ an `InputError` and its payload never runs. numpy arrays are stored as tensors (
 
 from __future__ import annotations
 
+import errno
 import os
 import pickle
 from pathlib import Path
@@ -35,15 +36,35 @@ def to_storable(value):
     return value
 
 
+def _write_failure(exc: RuntimeError, path: Path) -> OSError:
+    """The OSError behind torch's writer failing (its RuntimeError "[enforce fail at inline_container.cc:...]
+    ... file write failed" hides the write's own OSError in its context), naming `path`."""
+    cause, seen = exc, set()
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, OSError) and cause.errno is not None:
+            return OSError(cause.errno, cause.strerror, str(path))
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return OSError(errno.EIO, f"writing the checkpoint failed (is the disk full? torch: {first[:160]})", str(path))
+
+
 def save_checkpoint(path: Path, payload: dict) -> None:
+    """Write the checkpoint atomically. A failed write (a full disk, no permission) is an OSError naming
+    `path`, as every other failed write is (the CLI's one line, exit 3); the previous checkpoint stays."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     try:
-        torch.save(to_storable(payload), tmp)
+        with open(tmp, "wb") as f:  # a file object: a failed write raises the OSError, with its errno
+            torch.save(to_storable(payload), f)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         tmp.unlink(missing_ok=True)
+        if isinstance(e, OSError) and e.errno is not None:
+            raise OSError(e.errno, e.strerror, str(path)) from e
+        if isinstance(e, RuntimeError) and not isinstance(e, NotImplementedError):
+            raise _write_failure(e, path) from e
         raise
 
 
