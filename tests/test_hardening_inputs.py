@@ -9,10 +9,12 @@ import io
 import json
 import os
 import shutil
+import socket
 import struct
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -438,3 +440,63 @@ def test_render_request_light_intensity_is_bounded(tmp_path):
     with pytest.raises(InputError) as e:
         load_manifest(cap)
     assert e.value.key == "intensity" and "too large" in _one_line(e.value)
+
+
+# ------------------------------------------------------------------------------------------------ viewer
+
+
+@pytest.fixture
+def viewer():
+    from polarface.viewer.data import ViewerData
+    from polarface.viewer.server import ViewerServer
+
+    data = ViewerData(scene={}, files={"scene.json": b"{}", "mesh.bin": bytes(8 << 20)})
+    with ViewerServer(data, 0) as server:
+        yield server.httpd.server_address[1]
+
+
+def _status(port: int, request: bytes) -> int | None:
+    """The status code of a raw request (None: the server closed the connection without answering)."""
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+        s.sendall(request)
+        first = s.recv(64)
+    return int(first.split()[1]) if first.startswith(b"HTTP/") else None
+
+
+def _get(port: int, path: bytes, host: bytes | None) -> int | None:
+    return _status(port, b"GET " + path + b" HTTP/1.1\r\n" + (b"Host: " + host + b"\r\n" if host is not None else b"")
+                   + b"Connection: close\r\n\r\n")
+
+
+def test_viewer_answers_only_to_local_host_names(viewer):
+    port = str(viewer).encode()
+    for host in (b"127.0.0.1:" + port, b"localhost:" + port, b"[::1]:" + port, b"LocalHost:" + port):
+        assert _get(viewer, b"/data/scene.json", host) == 200, host
+    for host in (b"evil.example:" + port, b"localhost.evil.example:" + port, b"127.0.0.1.nip.io:" + port,
+                 b"127.0.0.1:1", b"", None):
+        assert _get(viewer, b"/data/scene.json", host) in (403, 421), host
+
+
+def test_viewer_nul_in_the_path_is_400_without_a_traceback(viewer, capfd):
+    host = b"127.0.0.1:" + str(viewer).encode()
+    for path in (b"/\x00", b"/index.html\x00.js", b"/data/\x00mesh.bin"):
+        assert _get(viewer, path, host) == 400, path
+    assert _get(viewer, b"/", host) == 200
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "ValueError" not in err, err
+
+
+def test_viewer_clients_that_go_away_print_nothing(viewer, capfd):
+    host = b"127.0.0.1:" + str(viewer).encode()
+    for i in range(40):
+        s = socket.create_connection(("127.0.0.1", viewer), timeout=10)
+        if i % 2:  # ask for 8 MB and reset the connection before reading it
+            s.sendall(b"GET /data/mesh.bin HTTP/1.1\r\nHost: " + host + b"\r\n\r\n")
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+        s.close()  # even ones: an idle connection closed without a request
+    deadline = time.monotonic() + 10
+    while _get(viewer, b"/", host) != 200 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(0.5)  # the handlers of the closed connections finish
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "BrokenPipe" not in err and "ConnectionReset" not in err, err

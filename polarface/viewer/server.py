@@ -1,8 +1,15 @@
 """A tiny local HTTP server for the viewer: 127.0.0.1 only, static files shipped with the package
-(three.js included, so the page needs no network) plus the run's data (`polarface.viewer.data`)."""
+(three.js included, so the page needs no network) plus the run's data (`polarface.viewer.data`).
+
+Only requests naming this machine answer: a `Host` other than localhost / 127.0.0.1 / [::1] with the
+server's port is refused (403), so a web page that rebinds its own DNS name to 127.0.0.1 cannot read
+the run. A path with a NUL byte is a 400. A client that goes away (a closed or reset connection) is not
+an error: nothing is printed; any other failure of a request is one line on stderr, not a traceback.
+"""
 
 from __future__ import annotations
 
+import sys
 import threading
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -27,6 +34,18 @@ def _static_file(path: str) -> Path | None:
     return target
 
 
+LOCAL_NAMES = ("localhost", "127.0.0.1", "[::1]")
+
+
+def host_allowed(host: str | None, port: int) -> bool:
+    """Whether a request's Host header names this machine and the server's port (DNS rebinding)."""
+    if not host:
+        return False
+    h = host.strip().lower()
+    name, _, p = (h, "", "80") if h.endswith("]") or ":" not in h else h.rpartition(":")  # no port: the default
+    return name in LOCAL_NAMES and p == str(port)
+
+
 def make_handler(data: ViewerData):
     class Handler(BaseHTTPRequestHandler):
         server_version = "polarface-viewer"
@@ -43,6 +62,12 @@ def make_handler(data: ViewerData):
             self.wfile.write(body)
 
         def do_GET(self):
+            if not host_allowed(self.headers.get("Host"), self.server.server_address[1]):
+                self.send_error(HTTPStatus.FORBIDDEN, "this server answers only to localhost / 127.0.0.1")
+                return
+            if "\0" in self.path:
+                self.send_error(HTTPStatus.BAD_REQUEST, "NUL byte in the path")
+                return
             path = urlsplit(self.path).path
             key = path.removeprefix("/data/")
             if path.startswith("/data/") and key in data.files:
@@ -56,12 +81,23 @@ def make_handler(data: ViewerData):
     return Handler
 
 
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+
+    def handle_error(self, request, client_address) -> None:
+        """A client that went away: nothing; anything else: one line (socketserver prints a traceback)."""
+        exc = sys.exc_info()[1]
+        if isinstance(exc, ConnectionError | TimeoutError):
+            return
+        print(f"polarface viewer: request from {client_address[0]} failed: {type(exc).__name__}: {exc}",
+              file=sys.stderr)
+
+
 class ViewerServer:
     """The server on 127.0.0.1:port (0: any free port) in a background thread; `url` once started."""
 
     def __init__(self, data: ViewerData, port: int = 0) -> None:
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", port), make_handler(data))
-        self.httpd.daemon_threads = True
+        self.httpd = _Server(("127.0.0.1", port), make_handler(data))
         self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
 
     @property
