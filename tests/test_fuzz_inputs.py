@@ -5,6 +5,7 @@ another exception, never a traceback (docs/reliability.md)."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import struct
 import tempfile
@@ -217,3 +218,119 @@ def test_fuzz_png_dimensions(valid_images, width, height, good_crc):
         p.write_bytes(bytes(b))
         _one_line_input_error(lambda q: read_image(q, expected_size=(W, H)), p)
         _one_line_input_error(read_image, p)
+
+
+# ------------------------------------------------------------------------------------------ run directories
+
+MAPS = ("diffuse_albedo", "specular_gain", "normal", "ambient")
+MATERIAL_KEYS = ("format", "roughness_blend", "lobe_exponents", "lobes_normalized", "f0", "diffuse_scale_parallel",
+                 "light_intensity", "scene_scale", "texture_resolution", "diffuse_lambert_blend")
+RAW = {"__huge400__": "9" * 400, "__huge5000__": "-" + "9" * 5000, "__deep__": "[" * 5000 + "]" * 5000,
+       "__e400__": "1e400"}  # JSON text json.dumps would not write
+NUMBERS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-(2**70), 2**70),
+                    st.sampled_from([0, 1, -1, 0.999999, 1.0, 1e308, 5e-324, 2**53 + 1, *RAW]))
+MATERIAL_VALUES = st.one_of(st.sampled_from(sorted(RAW)), NUMBERS, JSON_VALUES, st.lists(NUMBERS, max_size=4))
+TEXTURE_HARM = ("delete", "dir", "garbage", "empty", "link_outside", "link_dangling", "link_loop", "fifo",
+                "small_exr", "bomb_exr", "truncated", "swap_png", "sparse", "nan")
+MATERIAL_EDIT = st.tuples(st.sampled_from(MATERIAL_KEYS), MATERIAL_VALUES, st.booleans())
+TEXTURE_EDIT = st.tuples(st.sampled_from(MAPS), st.sampled_from(TEXTURE_HARM), st.booleans())
+MESH_HARM = st.sampled_from([None] * 6 + ["garbage", "nul", "dir", "delete", "link_outside"])
+
+
+@pytest.fixture(scope="module")
+def base_run(smoke_run, tmp_path_factory) -> Path:
+    """What a reader reads of the smoke run (textures, material.json, mesh.obj, the DONE marker)."""
+    root = tmp_path_factory.mktemp("fuzz_run") / "run"
+    (root / "textures").mkdir(parents=True)
+    for name in ("material.json", "mesh.obj", "DONE"):
+        shutil.copy2(smoke_run / name, root / name)
+    for f in (smoke_run / "textures").iterdir():
+        if f.stem in MAPS:
+            shutil.copy2(f, root / "textures" / f.name)
+    return root
+
+
+def _harm_texture(run: Path, name: str, harm: str, exr: bool) -> None:
+    p = run / "textures" / f"{name}.{'exr' if exr else 'png'}"
+    if harm == "swap_png":  # the EXR gone: the PNG preview (or nothing) is read instead
+        (run / "textures" / f"{name}.exr").unlink(missing_ok=True)
+        return
+    good = p.read_bytes() if p.is_file() else b""
+    if p.is_dir() and not p.is_symlink():
+        shutil.rmtree(p)
+    elif os.path.lexists(p):  # a file, a link, a FIFO an earlier edit left
+        p.unlink()
+    if harm == "dir":
+        p.mkdir()
+    elif harm == "garbage":
+        p.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 4)
+    elif harm == "empty":
+        p.write_bytes(b"")
+    elif harm == "link_outside":
+        p.symlink_to("/etc/hostname")
+    elif harm == "link_dangling":
+        p.symlink_to(run / "nowhere.exr")
+    elif harm == "link_loop":
+        p.symlink_to(p)
+    elif harm == "fifo":
+        os.mkfifo(p)
+    elif harm in ("small_exr", "nan"):
+        write_exr(p, np.full((4, 4, 3), np.nan if harm == "nan" else 0.5, np.float32))
+    elif harm == "bomb_exr":
+        write_exr(p, np.zeros((4, 4, 3), np.float32))
+        data = bytearray(p.read_bytes())
+        at = data.index(b"dataWindow\0box2i\0") + 10 + 7 + 4
+        data[at:at + 16] = struct.pack("<iiii", 0, 0, 99_999, 99_999)
+        p.write_bytes(bytes(data))
+    elif harm == "truncated":
+        p.write_bytes(good[: len(good) // 3])
+    elif harm == "sparse":
+        p.write_bytes(good)
+        os.truncate(p, 1 << 31)
+
+
+def _harm_mesh(run: Path, harm: str) -> None:
+    p = run / "mesh.obj"
+    p.unlink()  # a regular file: only edited while it is one
+    if harm == "garbage":
+        p.write_bytes(b"v 0 0 0\nf 1 2 3\n\xff\xfe" * 3)
+    elif harm == "nul":
+        p.write_bytes(b"v 0 0 0\n\0\0\0\nvt 0 0\n")
+    elif harm == "dir":
+        p.mkdir()
+    elif harm == "link_outside":
+        p.symlink_to("/etc/hostname")
+
+
+def _read_run_as_the_commands_do(run: Path) -> None:
+    """What evaluate / render / view (read_run_dir, then the scene they render) and export (load_asset) do
+    first with a run directory."""
+    from polarface.export.maps import load_asset
+    from polarface.render.frames import scene_from_run
+    from polarface.rundir import read_run_dir
+
+    scene_from_run(read_run_dir(run))
+    load_asset(run)
+
+
+@settings(FUZZ, max_examples=60)
+@given(materials=st.lists(MATERIAL_EDIT, max_size=2), textures=st.lists(TEXTURE_EDIT, max_size=3), mesh=MESH_HARM)
+def test_fuzz_run_directories(base_run, materials, textures, mesh):
+    with tempfile.TemporaryDirectory() as d:
+        run = Path(d) / "run"
+        shutil.copytree(base_run, run, symlinks=True)
+        material = json.loads((run / "material.json").read_text())
+        for key, value, delete in materials:
+            if delete and key != "format":
+                material.pop(key, None)
+            else:
+                material[key] = value
+        text = json.dumps(material)
+        for placeholder, raw in RAW.items():
+            text = text.replace(json.dumps(placeholder), raw)
+        (run / "material.json").write_text(text)
+        for name, harm, exr in textures:
+            _harm_texture(run, name, harm, exr)
+        if mesh is not None:
+            _harm_mesh(run, mesh)
+        _one_line_input_error(_read_run_as_the_commands_do, run)
