@@ -144,7 +144,25 @@ def _webp_claiming(path: Path, w: int, h: int) -> None:
     path.write_bytes(b"RIFF" + struct.pack("<I", 4 + len(vp8x)) + b"WEBP" + vp8x)
 
 
-CLAIMING = {"jpeg": _jpeg_claiming, "exr": _exr_claiming, "tiff": _tiff_claiming, "webp": _webp_claiming}
+def _heic_claiming(path: Path, w: int, h: int) -> None:
+    """A real 16x16 HEIC written by pillow-heif whose `ispe` property (the size libheif allocates) is patched
+    to w x h; Pillow's lazy open still reports 16x16, and libheif's decoder raises a RuntimeError."""
+    pillow_heif = pytest.importorskip("pillow_heif")
+    from PIL import Image as PILImage
+
+    pillow_heif.register_heif_opener()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name("src.heic")
+    PILImage.fromarray(np.full((16, 16, 3), 128, np.uint8)).save(tmp, quality=90)
+    data = bytearray(tmp.read_bytes())
+    tmp.unlink()
+    at = data.index(b"ispe") + 8  # type, version and flags (4), then width, height
+    data[at:at + 8] = struct.pack(">II", w, h)
+    path.write_bytes(bytes(data))
+
+
+CLAIMING = {"jpeg": _jpeg_claiming, "exr": _exr_claiming, "tiff": _tiff_claiming, "webp": _webp_claiming,
+            "heic": _heic_claiming}
 
 
 def _no_decode(*a, **k):
@@ -156,7 +174,7 @@ def _no_decode(*a, **k):
 def test_every_format_header_is_checked_whatever_the_file_is_called(tmp_path, monkeypatch, fmt, name):
     path = tmp_path / name
     CLAIMING[fmt](path, 40_000, 30_000)
-    for decoder in ("_read_png", "_read_exr", "_read_dng", "_read_pillow"):
+    for decoder in ("_read_png", "_read_exr", "_read_dng", "_read_pillow", "_read_heif_deep"):
         monkeypatch.setattr(images, decoder, _no_decode)
     with pytest.raises(InputError, match=r"40000x30000 pixels, too large to decode") as e:
         read_image(path)

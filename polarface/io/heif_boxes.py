@@ -1,7 +1,8 @@
-"""Whether a HEIC/HEIF file turns its image itself: an `irot` (rotation) or `imir` (mirror) item property
-in its `meta` box (ISO/IEC 23008-12). libheif applies those when decoding and pillow-heif then resets
-the EXIF orientation to 1; a file without them (written by a tool that kept the orientation only in
-EXIF) decodes as stored, and its EXIF orientation is still to be applied (`polarface.io.images`)."""
+"""What a HEIC/HEIF file says of its image, read without decoding it (ISO/IEC 23008-12 item properties in
+its `meta` box): the size it states (`ispe`, `spatial_extent`), and whether it turns its image itself, by
+an `irot` (rotation) or `imir` (mirror) property. libheif applies those when decoding and pillow-heif then
+resets the EXIF orientation to 1; a file without them (written by a tool that kept the orientation only
+in EXIF) decodes as stored, and its EXIF orientation is still to be applied (`polarface.io.images`)."""
 
 from __future__ import annotations
 
@@ -46,20 +47,35 @@ def _meta(path: Path) -> bytes | None:
             fh.seek(size - got, 1)
 
 
-def has_transform(path: str | Path) -> bool:
-    """True if the file's item properties include a rotation or a mirror (libheif applies them)."""
+def _properties(path: Path):
+    """(type, content start, end, meta) of every item property (`meta/iprp/ipco/*`) of the file; none
+    where the file has no readable meta box."""
     try:
         meta = _meta(Path(path))
     except (OSError, struct.error):
-        return False
+        return
     if not meta:
-        return False
+        return
     for kind, a, b in _boxes(meta, 0, len(meta)):
         if kind == b"iprp":
             for k2, a2, b2 in _boxes(meta, a, b):
-                if k2 == b"ipco" and any(k3 in TRANSFORM_BOXES for k3, _, _ in _boxes(meta, a2, b2)):
-                    return True
-    return False
+                if k2 == b"ipco":
+                    for k3, a3, b3 in _boxes(meta, a2, b2):
+                        yield k3, a3, b3, meta
+
+
+def has_transform(path: str | Path) -> bool:
+    """True if the file's item properties include a rotation or a mirror (libheif applies them)."""
+    return any(kind in TRANSFORM_BOXES for kind, _, _, _ in _properties(Path(path)))
+
+
+def spatial_extent(path: str | Path) -> tuple[int, int] | None:
+    """The largest (width, height) any `ispe` (image spatial extents) property of the file states, as
+    stored (before irot), or None where it has none: what libheif would allocate to decode it, read
+    without decoding (Pillow's lazy open may report another item's, e.g. a tile's, size)."""
+    sizes = [struct.unpack(">II", meta[a + 4:a + 12]) for kind, a, b, meta in _properties(Path(path))
+             if kind == b"ispe" and b - a >= 12]  # version and flags (4 bytes), width, height
+    return max(sizes, key=lambda wh: wh[0] * wh[1]) if sizes else None
 
 
 def orientation_to_apply(path: Path, exif_orientation) -> int:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from polarface.errors import InputError
-from polarface.io.heif_boxes import orientation_to_apply
+from polarface.io.heif_boxes import orientation_to_apply, spatial_extent
 
 MAX_IMAGE_SIDE = 32768  # pixels, either side
 MAX_IMAGE_PIXELS = 1 << 28  # width x height (268 M; a 16384 x 16384 texture; float32 RGB: 3 GiB decoded)
@@ -106,6 +106,10 @@ def _pillow_header(path: Path, heif: bool) -> ImageHeader | None:
         return None  # unreadable header: the decoder reports it
     finally:
         PILImage.MAX_IMAGE_PIXELS = MAX_IMAGE_PIXELS
+    if heif:  # what libheif would allocate (an item's stated size; coded sizes are padded, so only past the limits)
+        stated = spatial_extent(path)
+        if stated is not None and (max(stated) > MAX_IMAGE_SIDE or stated[0] * stated[1] > MAX_IMAGE_PIXELS):
+            w, h = stated
     if orientation in (5, 6, 7, 8):
         w, h = h, w
     return ImageHeader(w, h, max(bands, 1), 2 if heif else None, kind)

@@ -218,7 +218,7 @@ def _read_pillow(path: Path, heif: bool) -> Image:
                 arr = np.asarray(im).astype(np.uint16)
             else:
                 arr = np.asarray(im.convert("RGB"))
-    except (OSError, UnidentifiedImageError, ValueError, SyntaxError) as exc:
+    except (OSError, UnidentifiedImageError, ValueError, SyntaxError, RuntimeError) as exc:  # RuntimeError: libheif's
         raise InputError(path, f"cannot decode {kind} image: {exc}", expected=f"a valid {kind} file") from None
     scale = 65535.0 if bits == 16 else 255.0
     pixels = np.ascontiguousarray(_as_hwc(arr), dtype=np.float32) / np.float32(scale)
