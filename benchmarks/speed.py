@@ -15,6 +15,9 @@ by `polarface.jobs.reconstruct` with the `paper` preset's four levels scaled to 
 resolution and a fixed number of iterations per level (time per iteration is the figure, not
 convergence). Every fit runs in its own process, so its peak RSS is its own.
 
+`--kernels`: instead, the fused kernels serial and in parallel on 1 … T numba threads
+(benchmarks/kernel_threads.py; `--resolution`, `--records`, `--threads`; `--iterations` the repeats).
+
 Outputs (OUT, default benchmarks/results/): speed[-quick].json, speed[-quick].md (also printed) and
 speed[-quick]-time.png / -memory.png (log-log; matplotlib, `pip install -e '.[bench]'`).
 """
@@ -356,6 +359,12 @@ def main(argv=None) -> int:
     ap.add_argument("--memory-budget", type=float, default=0.0, metavar="MB",
                     help="grid: fit each point under this budget, the plan's memory levers set for it "
                          "(polarface reconstruct --memory-budget; default 0: none)")
+    ap.add_argument("--kernels", action="store_true",
+                    help="instead of the grid: the fused kernels serial vs parallel on 1 … T numba threads "
+                         "(benchmarks/kernel_threads.py)")
+    ap.add_argument("--resolution", type=int, default=1024, help="--kernels: texture resolution (default 1024)")
+    ap.add_argument("--records", type=int, default=1 << 20, help="--kernels: records a call (default 2^20)")
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="--kernels: numba thread counts")
     ap.add_argument("--fit-point", default=None, help=argparse.SUPPRESS)  # internal: one fit, JSON on stdout
     a = ap.parse_args(argv)
     if a.fit_point:
@@ -364,6 +373,16 @@ def main(argv=None) -> int:
                                    d.get("memory_budget_mb", 0.0))))
         return 0
     iterations = a.iterations or (5 if a.quick else 10)
+    if a.kernels:
+        from benchmarks.kernel_threads import format_markdown as kernels_markdown
+        from benchmarks.kernel_threads import run as kernels_run
+
+        res = kernels_run(a.resolution, a.records, a.threads, a.iterations or 3)
+        a.out.mkdir(parents=True, exist_ok=True)
+        (a.out / "speed-kernels.json").write_text(json.dumps(res, indent=2) + "\n")
+        (a.out / "speed-kernels.md").write_text(kernels_markdown(res) + "\n")
+        print(kernels_markdown(res))
+        return 0
     if a.compare:
         from benchmarks.speed_compare import RUN_VARIANTS, compare
         from benchmarks.speed_compare import format_markdown as compare_markdown

@@ -97,11 +97,17 @@ def texel_tile_key(records: Records, mesh: MeshTensors, resolution: int, tile: i
         b1, b2 = part.barycentrics(mesh.uvs.dtype)
         f = mesh.faces[part.tri.long()]
         uv = mesh.uvs[f[:, 0]] * (1.0 - b1 - b2)[:, None] + mesh.uvs[f[:, 1]] * b1[:, None] + mesh.uvs[f[:, 2]] * b2[:, None]
-        x = (uv[:, 0] * r).long().clamp(0, r - 1)
-        y = ((1.0 - uv[:, 1]) * r).long().clamp(0, r - 1)
-        tiles_x = (r + tile - 1) // tile
-        keys.append((((y // tile) * tiles_x + x // tile) * (tile * tile) + (y % tile) * tile + x % tile).to(records.device))
+        keys.append(uv_tile_key(uv, r, tile).to(records.device))
     return torch.cat(keys) if keys else torch.zeros(0, dtype=torch.long, device=records.device)
+
+
+def uv_tile_key(uv: torch.Tensor, resolution: int, tile: int = 16) -> torch.Tensor:
+    """`texel_tile_key` of texture coordinates uv (N, 2)."""
+    r = resolution
+    x = (uv[:, 0] * r).long().clamp(0, r - 1)
+    y = ((1.0 - uv[:, 1]) * r).long().clamp(0, r - 1)
+    tiles_x = (r + tile - 1) // tile
+    return ((y // tile) * tiles_x + x // tile) * (tile * tile) + (y % tile) * tile + x % tile
 
 
 def level_data(records: Records, resolution: int, mip_selection: bool, mesh: MeshTensors,
