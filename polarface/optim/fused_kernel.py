@@ -138,19 +138,20 @@ _K = 15
 
 # --- Parallel passes over the records (numba `prange`), race-free without atomics.
 #
-# The records are grouped in BANDS horizontal bands of the texture (by 1 − v of their uv, the row
-# coordinate of every lookup: `_bilinear_taps`' y = (1 − v) h − 0.5). A record reads and scatters onto
-# rows floor(y) and floor(y) + 1 of each level it touches; where a level has h ≥ _BAND_ROWS · BANDS rows
-# (≥ 3 rows a band), the rows of band b and those of band b + 2 are disjoint (band b's last row is at most
-# floor((b+1) h/B − 0.5) + 1, band b + 2's first at least floor((b+2) h/B − 0.5) ≥ that + 3 − 1: a row to
-# spare for the rounding of v at a band's edge; clamping at the borders keeps the order). So the even bands
-# run at once, then the odd ones, each band's records in their own order, writing the fine levels in
-# place. The coarser levels (the last ones of a pyramid, fewer rows than that; a level's channels and texels
-# are one contiguous range of the flat buffer, so these are the buffer's tail) go to a private buffer per
-# band, added in band order at the end, as are the bands' partial sums (loss, the globals' gradient, H_gg,
-# g_g). Every sum thus has a fixed order for a given BANDS whatever the thread count or the scheduling:
-# the result is the same on 1 or 16 threads and from run to run, and one band (`PARALLEL` False, or one
-# numba thread) is the serial order, record after record (tests/test_fused_parallel.py).
+# The records are grouped in BANDS horizontal bands of the texture (by s = 1 − v of their uv; every
+# lookup's row coordinate is `_bilinear_taps`' y = s h − 0.5 at a level of h rows). A record reads and
+# scatters onto rows floor(y) and floor(y) + 1 of each level it touches. At a level where a band spans
+# h / BANDS ≥ _BAND_ROWS = 3 rows, band b's rows end at floor((b+1) h/B − 0.5) + 1 and band b + 2's begin
+# at floor((b+2) h/B − 0.5) ≥ floor((b+1) h/B − 0.5) + 3: at least one row apart, so even a record put in
+# the neighbouring band by the rounding of v at an edge cannot bring two bands of one parity onto one row
+# (clamping at the borders keeps the order). So the even bands run at once, then the odd ones, each
+# band's records in their own order, writing those levels in place (no atomics). The coarser levels (a
+# pyramid's last ones; a level's channels and texels are one contiguous range of the flat buffer, so
+# these are its tail) go to a private float64 copy per band, added in band order at the end, as are the
+# bands' partial sums (loss, the globals' gradient, H_gg, g_g). Every sum has a fixed order for a given
+# BANDS whatever the thread count or the scheduling: the same result on 1 or 16 threads and from run to
+# run; one band (`PARALLEL` False, or one numba thread) is the serial order, record after record, in
+# place (tests/test_fused_parallel.py).
 
 BANDS = 16  # bands of texture rows (even: half of them run at once)
 _BAND_ROWS = 3  # the rows a band must span at a level for that level to be written in place
@@ -171,8 +172,12 @@ def record_bands(uv, nb):
     starts = np.zeros(nb + 1, np.int64)
     for r in range(n):
         s = (1.0 - uv[r, 1]) * nb
-        b = int(math.floor(s)) if s > 0.0 else 0  # NaN too
-        b = min(b, nb - 1)
+        if not s > 0.0:  # NaN too
+            b = 0
+        elif s >= nb:
+            b = nb - 1
+        else:
+            b = int(s)
         band[r] = b
         starts[b + 1] += 1
     for b in range(nb):
@@ -220,267 +225,6 @@ def _private(g: np.ndarray, cs: int, nb: int) -> np.ndarray:
     return np.zeros((nb, max(g.shape[0] - cs, 0) if nb > 1 else 0), np.float64)
 
 
-@njit(cache=True)
-def _record(
-    r, mode, kd, kd_off, kd_h, kd_w, ks, ks_off, ks_h, ks_w, nm, nm_off, nm_h, nm_w, ka, ka_off, ka_h, ka_w,
-    uv, geo_n, tangent, sign, w_i, w_o, dist, l2f, scale, parallel, target, weight,
-    light, s_par, alpha, p1, p2, c1, c2, p1i, p2i, f0, use_fresnel, beta, trilinear, norm_count,
-    g_kd, g_ks, g_nm, g_ka, g_glob, need_kd, need_ks, need_nm, need_ka, cols, E, J,
-    p_kd, c_kd, p_ks, c_ks, p_nm, c_nm, p_ka, c_ka, idx, wts, pl, jf,
-):
-    """Record r of `_records_pass`: its |res| summed over channels; its gradients (mode 0) added onto the
-    maps' buffers (the levels from c_* on: onto the band's p_*) and g_glob, or its residual and Jacobian
-    (mode 1) into E[r], J[r]."""
-    nt = 8 if trilinear else 4
-    inv_n = 1.0 / norm_count
-    nc = cols.shape[0]
-    u = uv[r, 0]
-    v = uv[r, 1]
-    lf = l2f[r]
-    _taps(u, v, lf, kd_off, kd_h, kd_w, trilinear, idx, wts, pl, 0)
-    _taps(u, v, lf, ks_off, ks_h, ks_w, trilinear, idx, wts, pl, 1)
-    _taps(u, v, lf, nm_off, nm_h, nm_w, trilinear, idx, wts, pl, 2)
-    _taps(u, v, lf, ka_off, ka_h, ka_w, trilinear, idx, wts, pl, 3)
-    # --- gather
-    kd0 = kd1 = kd2 = 0.0
-    for j in range(nt):
-        i = idx[0, j]
-        p = pl[0, j]
-        kd0 += wts[0, j] * kd[i]
-        kd1 += wts[0, j] * kd[i + p]
-        kd2 += wts[0, j] * kd[i + 2 * p]
-    ksv = 0.0
-    for j in range(nt):
-        ksv += wts[1, j] * ks[idx[1, j]]
-    m0 = m1 = m2 = 0.0
-    for j in range(nt):
-        i = idx[2, j]
-        p = pl[2, j]
-        m0 += wts[2, j] * nm[i]
-        m1 += wts[2, j] * nm[i + p]
-        m2 += wts[2, j] * nm[i + 2 * p]
-    ka0 = ka1 = ka2 = 0.0
-    for j in range(nt):
-        i = idx[3, j]
-        p = pl[3, j]
-        ka0 += wts[3, j] * ka[i]
-        ka1 += wts[3, j] * ka[i + p]
-        ka2 += wts[3, j] * ka[i + 2 * p]
-    # --- tangent frame (apply_normal_map): n = unit(geo), t = unit(t - (t.n) n), b = s n x t
-    gx, gy, gz = geo_n[r, 0], geo_n[r, 1], geo_n[r, 2]
-    il = 1.0 / math.sqrt(max(gx * gx + gy * gy + gz * gz, 1e-30))
-    nx, ny, nz = gx * il, gy * il, gz * il
-    tx, ty, tz = tangent[r, 0], tangent[r, 1], tangent[r, 2]
-    d = tx * nx + ty * ny + tz * nz
-    tx, ty, tz = tx - d * nx, ty - d * ny, tz - d * nz
-    il = 1.0 / math.sqrt(max(tx * tx + ty * ty + tz * tz, 1e-30))
-    tx, ty, tz = tx * il, ty * il, tz * il
-    sg = sign[r]
-    bx, by, bz = sg * (ny * tz - nz * ty), sg * (nz * tx - nx * tz), sg * (nx * ty - ny * tx)
-    ilm = 1.0 / math.sqrt(max(m0 * m0 + m1 * m1 + m2 * m2, 1e-30))
-    mh0, mh1, mh2 = m0 * ilm, m1 * ilm, m2 * ilm
-    qx = mh0 * tx + mh1 * bx + mh2 * nx
-    qy = mh0 * ty + mh1 * by + mh2 * ny
-    qz = mh0 * tz + mh1 * bz + mh2 * nz
-    ilq = 1.0 / math.sqrt(max(qx * qx + qy * qy + qz * qz, 1e-30))
-    sx, sy, sz = qx * ilq, qy * ilq, qz * ilq
-    # --- cosines
-    ix, iy, iz = w_i[r, 0], w_i[r, 1], w_i[r, 2]
-    ox, oy, oz = w_o[r, 0], w_o[r, 1], w_o[r, 2]
-    hx, hy, hz = ix + ox, iy + oy, iz + oz
-    il = 1.0 / math.sqrt(max(hx * hx + hy * hy + hz * hz, 1e-30))
-    hx, hy, hz = hx * il, hy * il, hz * il
-    ci = sx * ix + sy * iy + sz * iz
-    co = sx * ox + sy * oy + sz * oz
-    nh = sx * hx + sy * hy + sz * hz
-    oh = ox * hx + oy * hy + oz * hz
-    valid = ci > 0.0 and co > 0.0
-    cci = min(ci, 1.0)
-    cco = min(co, 1.0)
-    dci = 1.0 if ci <= 1.0 else 0.0  # d clamp(ci, 0, 1) / d ci where valid
-    dco = 1.0 if co <= 1.0 else 0.0
-    par = parallel[r]
-    # diffuse and ambient factors (eqs. 4, 5) and their derivatives in ci, co
-    phd = 0.0
-    phd_i = 0.0
-    phd_o = 0.0
-    phd_b = 0.0
-    pha = 0.0
-    pha_i = 0.0
-    pha_o = 0.0
-    if valid:
-        if use_fresnel:
-            ai, dai = _as(cci)
-            ao, dao = _as(cco)
-            k = _AS_NORM * (1.0 - f0)
-            # f_d = (1 − β) eq. (4) + β k_d/π (`Material.diffuse_lambert_blend`); phd_b = d phd / dβ
-            phd_b = 1.0 / math.pi - k * ai * ao
-            phd = (1.0 - beta) * k * ai * ao + beta / math.pi
-            phd_i = (1.0 - beta) * k * dai * ao * dci
-            phd_o = (1.0 - beta) * k * ai * dao * dco
-            pha = 1.0 - (1.0 - f0) * ai * ao
-            pha_i = -(1.0 - f0) * dai * ao * dci
-            pha_o = -(1.0 - f0) * ai * dao * dco
-        else:
-            phd = 1.0 / math.pi
-            pha = 1.0
-    # specular factor (eqs. 2, 3): D G F / (4 ci co)
-    phs = 0.0
-    phs_i = 0.0
-    phs_o = 0.0
-    phs_h = 0.0
-    phs_a = 0.0
-    if valid and par:
-        x = max(nh, 0.0)
-        dx = 1.0 if nh >= 0.0 else 0.0
-        if x > 0.0:
-            x1 = _pow(x, p1, p1i)
-            x2 = _pow(x, p2, p2i)
-            l1 = c1 * x1
-            l2 = c2 * x2
-            dl1 = c1 * p1 * x1 / x * dx
-            dl2 = c2 * p2 * x2 / x * dx
-        else:
-            l1 = c1 * (1.0 if p1 == 0.0 else 0.0)
-            l2 = c2 * (1.0 if p2 == 0.0 else 0.0)
-            dl1 = 0.0
-            dl2 = 0.0
-        dd = alpha * l1 + (1.0 - alpha) * l2
-        dd_h = alpha * dl1 + (1.0 - alpha) * dl2
-        ohc = max(oh, _EPS)
-        g_o = 2.0 * x * cco / ohc
-        g_i = 2.0 * x * cci / ohc
-        # G = min(g_o, g_i, 1); derivative of the branch taken
-        if g_o <= g_i and g_o < 1.0:
-            gg = g_o
-            gg_h = 2.0 * dx * cco / ohc
-            gg_i = 0.0
-            gg_o = 2.0 * x * dco / ohc
-        elif g_i < g_o and g_i < 1.0:
-            gg = g_i
-            gg_h = 2.0 * dx * cci / ohc
-            gg_i = 2.0 * x * dci / ohc
-            gg_o = 0.0
-        else:
-            gg = 1.0
-            gg_h = 0.0
-            gg_i = 0.0
-            gg_o = 0.0
-        if use_fresnel:
-            t1 = 1.0 - cci
-            t2 = t1 * t1
-            t4 = t2 * t2
-            ff = f0 + (1.0 - f0) * t4 * t1
-            ff_i = -5.0 * (1.0 - f0) * t4 * dci
-        else:
-            ff = f0
-            ff_i = 0.0
-        den_i = max(cci, _EPS)
-        den_o = max(cco, _EPS)
-        dden_i = dci if cci > _EPS else 0.0
-        dden_o = dco if cco > _EPS else 0.0
-        inv = 1.0 / (4.0 * den_i * den_o)
-        phs = dd * gg * ff * inv
-        phs_h = (dd_h * gg + dd * gg_h) * ff * inv
-        phs_i = dd * (gg_i * ff + gg * ff_i) * inv - phs * dden_i / den_i
-        phs_o = dd * gg_o * ff * inv - phs * dden_o / den_o
-        phs_a = (l1 - l2) * gg * ff * inv
-    # --- value = light * irradiance * f
-    cpos = max(ci, 0.0)
-    dcpos = 1.0 if ci >= 0.0 else 0.0
-    e = scale[r] / (dist[r] * dist[r])
-    irr = e * cpos
-    ds0 = s_par[0] if par else 1.0
-    ds1 = s_par[1] if par else 1.0
-    ds2 = s_par[2] if par else 1.0
-    spec = ksv * phs
-    f_0 = kd0 * phd * ds0 + ka0 * pha + spec
-    f_1 = kd1 * phd * ds1 + ka1 * pha + spec
-    f_2 = kd2 * phd * ds2 + ka2 * pha + spec
-    wr = weight[r]
-    res0 = wr * (light[0] * irr * f_0 - target[r, 0])
-    res1 = wr * (light[1] * irr * f_1 - target[r, 1])
-    res2 = wr * (light[2] * irr * f_2 - target[r, 2])
-    lsum = abs(res0) + abs(res1) + abs(res2)
-    if mode == 1:
-        for c in range(3):
-            fc = f_0 if c == 0 else (f_1 if c == 1 else f_2)
-            kdc = kd0 if c == 0 else (kd1 if c == 1 else kd2)
-            kac = ka0 if c == 0 else (ka1 if c == 1 else ka2)
-            dsc = ds0 if c == 0 else (ds1 if c == 1 else ds2)
-            E[r, c] = res0 if c == 0 else (res1 if c == 1 else res2)
-            a = wr * light[c] * irr  # d res_c / d f_c
-            for k in range(_K):
-                jf[k] = 0.0
-            jf[c] = a * dsc * phd
-            jf[3] = a * phs
-            jf[7 + c] = a * pha
-            if par:
-                jf[10] = a * ksv * phs_a
-                jf[11 + c] = a * kdc * phd
-            jf[14] = a * dsc * kdc * phd_b
-            jf[4], jf[5], jf[6] = _normal_vjp(
-                a * dsc * kdc, a * kac, a * ksv, wr * light[c] * fc, phd_i, phd_o, pha_i, pha_o, phs_i, phs_o,
-                phs_h, e, dcpos, ix, iy, iz, ox, oy, oz, hx, hy, hz, sx, sy, sz, ilq, tx, ty, tz, bx, by, bz,
-                nx, ny, nz, mh0, mh1, mh2, ilm)
-            for q in range(nc):
-                J[r, c, q] = jf[cols[q]]
-        return lsum
-    # --- backward: dL/dvalue_c = W sign(res_c) / norm_count
-    gv0 = wr * ((res0 > 0.0) - (res0 < 0.0)) * inv_n
-    gv1 = wr * ((res1 > 0.0) - (res1 < 0.0)) * inv_n
-    gv2 = wr * ((res2 > 0.0) - (res2 < 0.0)) * inv_n
-    gf0 = gv0 * light[0] * irr
-    gf1 = gv1 * light[1] * irr
-    gf2 = gv2 * light[2] * irr
-    g_irr = gv0 * light[0] * f_0 + gv1 * light[1] * f_1 + gv2 * light[2] * f_2
-    gfs = gf0 + gf1 + gf2
-    if par:
-        g_glob[1] += gf0 * kd0 * phd
-        g_glob[2] += gf1 * kd1 * phd
-        g_glob[3] += gf2 * kd2 * phd
-        g_glob[0] += gfs * ksv * phs_a
-    if need_kd:
-        a0 = gf0 * ds0 * phd
-        a1 = gf1 * ds1 * phd
-        a2 = gf2 * ds2 * phd
-        for j in range(nt):
-            i = idx[0, j]
-            p = pl[0, j]
-            wj = wts[0, j]
-            _add(g_kd, p_kd, c_kd, i, wj * a0)
-            _add(g_kd, p_kd, c_kd, i + p, wj * a1)
-            _add(g_kd, p_kd, c_kd, i + 2 * p, wj * a2)
-    if need_ks:
-        a0 = gfs * phs
-        for j in range(nt):
-            _add(g_ks, p_ks, c_ks, idx[1, j], wts[1, j] * a0)
-    if need_ka:
-        a0 = gf0 * pha
-        a1 = gf1 * pha
-        a2 = gf2 * pha
-        for j in range(nt):
-            i = idx[3, j]
-            p = pl[3, j]
-            wj = wts[3, j]
-            _add(g_ka, p_ka, c_ka, i, wj * a0)
-            _add(g_ka, p_ka, c_ka, i + p, wj * a1)
-            _add(g_ka, p_ka, c_ka, i + 2 * p, wj * a2)
-    if need_nm:
-        a0, a1, a2 = _normal_vjp(
-            gf0 * ds0 * kd0 + gf1 * ds1 * kd1 + gf2 * ds2 * kd2, gf0 * ka0 + gf1 * ka1 + gf2 * ka2, gfs * ksv,
-            g_irr, phd_i, phd_o, pha_i, pha_o, phs_i, phs_o, phs_h, e, dcpos, ix, iy, iz, ox, oy, oz, hx, hy,
-            hz, sx, sy, sz, ilq, tx, ty, tz, bx, by, bz, nx, ny, nz, mh0, mh1, mh2, ilm)
-        for j in range(nt):
-            i = idx[2, j]
-            p = pl[2, j]
-            wj = wts[2, j]
-            _add(g_nm, p_nm, c_nm, i, wj * a0)
-            _add(g_nm, p_nm, c_nm, i + p, wj * a1)
-            _add(g_nm, p_nm, c_nm, i + 2 * p, wj * a2)
-    return lsum
-
-
 @njit(cache=True, parallel=True)
 def _records_pass(
     mode, kd, kd_off, kd_h, kd_w, ks, ks_off, ks_h, ks_w, nm, nm_off, nm_h, nm_w, ka, ka_off, ka_h, ka_w,
@@ -497,30 +241,274 @@ def _records_pass(
     levels of each map (from c_* on) into the bands' p_* (nb, ·), added in band order by the caller.
     Returns Σ|res| / norm_count (float64)."""
     nb = starts.shape[0] - 1
+    nt = 8 if trilinear else 4
+    inv_n = 1.0 / norm_count
+    nc = cols.shape[0]
     loss_b = np.zeros(nb, np.float64)
     glob_b = np.zeros((nb, 4), np.float64)
     for parity in range(2):
-        for h in prange((nb - parity + 1) // 2):
-            b = 2 * h + parity
+        for bi in prange((nb - parity + 1) // 2):
+            b = 2 * bi + parity
             idx = np.empty((4, 8), np.int64)
             wts = np.empty((4, 8), np.float64)
             pl = np.empty((4, 8), np.int64)
             jf = np.zeros(_K, np.float64)
             glob = g_glob if nb == 1 else glob_b[b]  # one band: in place, the serial order
-            s = 0.0
-            for q in range(starts[b], starts[b + 1]):
-                s += _record(order[q], mode, kd, kd_off, kd_h, kd_w, ks, ks_off, ks_h, ks_w, nm, nm_off, nm_h, nm_w,
-                             ka, ka_off, ka_h, ka_w, uv, geo_n, tangent, sign, w_i, w_o, dist, l2f, scale, parallel,
-                             target, weight, light, s_par, alpha, p1, p2, c1, c2, p1i, p2i, f0, use_fresnel, beta,
-                             trilinear, norm_count, g_kd, g_ks, g_nm, g_ka, glob, need_kd, need_ks, need_nm, need_ka,
-                             cols, E, J, p_kd[b], c_kd, p_ks[b], c_ks, p_nm[b], c_nm, p_ka[b], c_ka, idx, wts, pl, jf)
-            loss_b[b] = s
+            b_kd, b_ks, b_nm, b_ka = p_kd[b], p_ks[b], p_nm[b], p_ka[b]
+            lb = 0.0
+            for rq in range(starts[b], starts[b + 1]):
+                r = order[rq]
+                u = uv[r, 0]
+                v = uv[r, 1]
+                lf = l2f[r]
+                _taps(u, v, lf, kd_off, kd_h, kd_w, trilinear, idx, wts, pl, 0)
+                _taps(u, v, lf, ks_off, ks_h, ks_w, trilinear, idx, wts, pl, 1)
+                _taps(u, v, lf, nm_off, nm_h, nm_w, trilinear, idx, wts, pl, 2)
+                _taps(u, v, lf, ka_off, ka_h, ka_w, trilinear, idx, wts, pl, 3)
+                # --- gather
+                kd0 = kd1 = kd2 = 0.0
+                for j in range(nt):
+                    i = idx[0, j]
+                    p = pl[0, j]
+                    kd0 += wts[0, j] * kd[i]
+                    kd1 += wts[0, j] * kd[i + p]
+                    kd2 += wts[0, j] * kd[i + 2 * p]
+                ksv = 0.0
+                for j in range(nt):
+                    ksv += wts[1, j] * ks[idx[1, j]]
+                m0 = m1 = m2 = 0.0
+                for j in range(nt):
+                    i = idx[2, j]
+                    p = pl[2, j]
+                    m0 += wts[2, j] * nm[i]
+                    m1 += wts[2, j] * nm[i + p]
+                    m2 += wts[2, j] * nm[i + 2 * p]
+                ka0 = ka1 = ka2 = 0.0
+                for j in range(nt):
+                    i = idx[3, j]
+                    p = pl[3, j]
+                    ka0 += wts[3, j] * ka[i]
+                    ka1 += wts[3, j] * ka[i + p]
+                    ka2 += wts[3, j] * ka[i + 2 * p]
+                # --- tangent frame (apply_normal_map): n = unit(geo), t = unit(t - (t.n) n), b = s n x t
+                gx, gy, gz = geo_n[r, 0], geo_n[r, 1], geo_n[r, 2]
+                il = 1.0 / math.sqrt(max(gx * gx + gy * gy + gz * gz, 1e-30))
+                nx, ny, nz = gx * il, gy * il, gz * il
+                tx, ty, tz = tangent[r, 0], tangent[r, 1], tangent[r, 2]
+                d = tx * nx + ty * ny + tz * nz
+                tx, ty, tz = tx - d * nx, ty - d * ny, tz - d * nz
+                il = 1.0 / math.sqrt(max(tx * tx + ty * ty + tz * tz, 1e-30))
+                tx, ty, tz = tx * il, ty * il, tz * il
+                sg = sign[r]
+                bx, by, bz = sg * (ny * tz - nz * ty), sg * (nz * tx - nx * tz), sg * (nx * ty - ny * tx)
+                ilm = 1.0 / math.sqrt(max(m0 * m0 + m1 * m1 + m2 * m2, 1e-30))
+                mh0, mh1, mh2 = m0 * ilm, m1 * ilm, m2 * ilm
+                qx = mh0 * tx + mh1 * bx + mh2 * nx
+                qy = mh0 * ty + mh1 * by + mh2 * ny
+                qz = mh0 * tz + mh1 * bz + mh2 * nz
+                ilq = 1.0 / math.sqrt(max(qx * qx + qy * qy + qz * qz, 1e-30))
+                sx, sy, sz = qx * ilq, qy * ilq, qz * ilq
+                # --- cosines
+                ix, iy, iz = w_i[r, 0], w_i[r, 1], w_i[r, 2]
+                ox, oy, oz = w_o[r, 0], w_o[r, 1], w_o[r, 2]
+                hx, hy, hz = ix + ox, iy + oy, iz + oz
+                il = 1.0 / math.sqrt(max(hx * hx + hy * hy + hz * hz, 1e-30))
+                hx, hy, hz = hx * il, hy * il, hz * il
+                ci = sx * ix + sy * iy + sz * iz
+                co = sx * ox + sy * oy + sz * oz
+                nh = sx * hx + sy * hy + sz * hz
+                oh = ox * hx + oy * hy + oz * hz
+                valid = ci > 0.0 and co > 0.0
+                cci = min(ci, 1.0)
+                cco = min(co, 1.0)
+                dci = 1.0 if ci <= 1.0 else 0.0  # d clamp(ci, 0, 1) / d ci where valid
+                dco = 1.0 if co <= 1.0 else 0.0
+                par = parallel[r]
+                # diffuse and ambient factors (eqs. 4, 5) and their derivatives in ci, co
+                phd = 0.0
+                phd_i = 0.0
+                phd_o = 0.0
+                phd_b = 0.0
+                pha = 0.0
+                pha_i = 0.0
+                pha_o = 0.0
+                if valid:
+                    if use_fresnel:
+                        ai, dai = _as(cci)
+                        ao, dao = _as(cco)
+                        k = _AS_NORM * (1.0 - f0)
+                        # f_d = (1 − β) eq. (4) + β k_d/π (`Material.diffuse_lambert_blend`); phd_b = d phd / dβ
+                        phd_b = 1.0 / math.pi - k * ai * ao
+                        phd = (1.0 - beta) * k * ai * ao + beta / math.pi
+                        phd_i = (1.0 - beta) * k * dai * ao * dci
+                        phd_o = (1.0 - beta) * k * ai * dao * dco
+                        pha = 1.0 - (1.0 - f0) * ai * ao
+                        pha_i = -(1.0 - f0) * dai * ao * dci
+                        pha_o = -(1.0 - f0) * ai * dao * dco
+                    else:
+                        phd = 1.0 / math.pi
+                        pha = 1.0
+                # specular factor (eqs. 2, 3): D G F / (4 ci co)
+                phs = 0.0
+                phs_i = 0.0
+                phs_o = 0.0
+                phs_h = 0.0
+                phs_a = 0.0
+                if valid and par:
+                    x = max(nh, 0.0)
+                    dx = 1.0 if nh >= 0.0 else 0.0
+                    if x > 0.0:
+                        x1 = _pow(x, p1, p1i)
+                        x2 = _pow(x, p2, p2i)
+                        l1 = c1 * x1
+                        l2 = c2 * x2
+                        dl1 = c1 * p1 * x1 / x * dx
+                        dl2 = c2 * p2 * x2 / x * dx
+                    else:
+                        l1 = c1 * (1.0 if p1 == 0.0 else 0.0)
+                        l2 = c2 * (1.0 if p2 == 0.0 else 0.0)
+                        dl1 = 0.0
+                        dl2 = 0.0
+                    dd = alpha * l1 + (1.0 - alpha) * l2
+                    dd_h = alpha * dl1 + (1.0 - alpha) * dl2
+                    ohc = max(oh, _EPS)
+                    g_o = 2.0 * x * cco / ohc
+                    g_i = 2.0 * x * cci / ohc
+                    # G = min(g_o, g_i, 1); derivative of the branch taken
+                    if g_o <= g_i and g_o < 1.0:
+                        gg = g_o
+                        gg_h = 2.0 * dx * cco / ohc
+                        gg_i = 0.0
+                        gg_o = 2.0 * x * dco / ohc
+                    elif g_i < g_o and g_i < 1.0:
+                        gg = g_i
+                        gg_h = 2.0 * dx * cci / ohc
+                        gg_i = 2.0 * x * dci / ohc
+                        gg_o = 0.0
+                    else:
+                        gg = 1.0
+                        gg_h = 0.0
+                        gg_i = 0.0
+                        gg_o = 0.0
+                    if use_fresnel:
+                        t1 = 1.0 - cci
+                        t2 = t1 * t1
+                        t4 = t2 * t2
+                        ff = f0 + (1.0 - f0) * t4 * t1
+                        ff_i = -5.0 * (1.0 - f0) * t4 * dci
+                    else:
+                        ff = f0
+                        ff_i = 0.0
+                    den_i = max(cci, _EPS)
+                    den_o = max(cco, _EPS)
+                    dden_i = dci if cci > _EPS else 0.0
+                    dden_o = dco if cco > _EPS else 0.0
+                    inv = 1.0 / (4.0 * den_i * den_o)
+                    phs = dd * gg * ff * inv
+                    phs_h = (dd_h * gg + dd * gg_h) * ff * inv
+                    phs_i = dd * (gg_i * ff + gg * ff_i) * inv - phs * dden_i / den_i
+                    phs_o = dd * gg_o * ff * inv - phs * dden_o / den_o
+                    phs_a = (l1 - l2) * gg * ff * inv
+                # --- value = light * irradiance * f
+                cpos = max(ci, 0.0)
+                dcpos = 1.0 if ci >= 0.0 else 0.0
+                e = scale[r] / (dist[r] * dist[r])
+                irr = e * cpos
+                ds0 = s_par[0] if par else 1.0
+                ds1 = s_par[1] if par else 1.0
+                ds2 = s_par[2] if par else 1.0
+                spec = ksv * phs
+                f_0 = kd0 * phd * ds0 + ka0 * pha + spec
+                f_1 = kd1 * phd * ds1 + ka1 * pha + spec
+                f_2 = kd2 * phd * ds2 + ka2 * pha + spec
+                wr = weight[r]
+                res0 = wr * (light[0] * irr * f_0 - target[r, 0])
+                res1 = wr * (light[1] * irr * f_1 - target[r, 1])
+                res2 = wr * (light[2] * irr * f_2 - target[r, 2])
+                lb += abs(res0) + abs(res1) + abs(res2)
+                if mode == 1:
+                    for c in range(3):
+                        fc = f_0 if c == 0 else (f_1 if c == 1 else f_2)
+                        kdc = kd0 if c == 0 else (kd1 if c == 1 else kd2)
+                        kac = ka0 if c == 0 else (ka1 if c == 1 else ka2)
+                        dsc = ds0 if c == 0 else (ds1 if c == 1 else ds2)
+                        E[r, c] = res0 if c == 0 else (res1 if c == 1 else res2)
+                        a = wr * light[c] * irr  # d res_c / d f_c
+                        for k in range(_K):
+                            jf[k] = 0.0
+                        jf[c] = a * dsc * phd
+                        jf[3] = a * phs
+                        jf[7 + c] = a * pha
+                        if par:
+                            jf[10] = a * ksv * phs_a
+                            jf[11 + c] = a * kdc * phd
+                        jf[14] = a * dsc * kdc * phd_b
+                        jf[4], jf[5], jf[6] = _normal_vjp(
+                            a * dsc * kdc, a * kac, a * ksv, wr * light[c] * fc, phd_i, phd_o, pha_i, pha_o, phs_i, phs_o,
+                            phs_h, e, dcpos, ix, iy, iz, ox, oy, oz, hx, hy, hz, sx, sy, sz, ilq, tx, ty, tz, bx, by, bz,
+                            nx, ny, nz, mh0, mh1, mh2, ilm)
+                        for q in range(nc):
+                            J[r, c, q] = jf[cols[q]]
+                    continue
+                # --- backward: dL/dvalue_c = W sign(res_c) / norm_count
+                gv0 = wr * ((res0 > 0.0) - (res0 < 0.0)) * inv_n
+                gv1 = wr * ((res1 > 0.0) - (res1 < 0.0)) * inv_n
+                gv2 = wr * ((res2 > 0.0) - (res2 < 0.0)) * inv_n
+                gf0 = gv0 * light[0] * irr
+                gf1 = gv1 * light[1] * irr
+                gf2 = gv2 * light[2] * irr
+                g_irr = gv0 * light[0] * f_0 + gv1 * light[1] * f_1 + gv2 * light[2] * f_2
+                gfs = gf0 + gf1 + gf2
+                if par:
+                    glob[1] += gf0 * kd0 * phd
+                    glob[2] += gf1 * kd1 * phd
+                    glob[3] += gf2 * kd2 * phd
+                    glob[0] += gfs * ksv * phs_a
+                if need_kd:
+                    a0 = gf0 * ds0 * phd
+                    a1 = gf1 * ds1 * phd
+                    a2 = gf2 * ds2 * phd
+                    for j in range(nt):
+                        i = idx[0, j]
+                        p = pl[0, j]
+                        wj = wts[0, j]
+                        _add(g_kd, b_kd, c_kd, i, wj * a0)
+                        _add(g_kd, b_kd, c_kd, i + p, wj * a1)
+                        _add(g_kd, b_kd, c_kd, i + 2 * p, wj * a2)
+                if need_ks:
+                    a0 = gfs * phs
+                    for j in range(nt):
+                        _add(g_ks, b_ks, c_ks, idx[1, j], wts[1, j] * a0)
+                if need_ka:
+                    a0 = gf0 * pha
+                    a1 = gf1 * pha
+                    a2 = gf2 * pha
+                    for j in range(nt):
+                        i = idx[3, j]
+                        p = pl[3, j]
+                        wj = wts[3, j]
+                        _add(g_ka, b_ka, c_ka, i, wj * a0)
+                        _add(g_ka, b_ka, c_ka, i + p, wj * a1)
+                        _add(g_ka, b_ka, c_ka, i + 2 * p, wj * a2)
+                if need_nm:
+                    a0, a1, a2 = _normal_vjp(
+                        gf0 * ds0 * kd0 + gf1 * ds1 * kd1 + gf2 * ds2 * kd2, gf0 * ka0 + gf1 * ka1 + gf2 * ka2, gfs * ksv,
+                        g_irr, phd_i, phd_o, pha_i, pha_o, phs_i, phs_o, phs_h, e, dcpos, ix, iy, iz, ox, oy, oz, hx, hy,
+                        hz, sx, sy, sz, ilq, tx, ty, tz, bx, by, bz, nx, ny, nz, mh0, mh1, mh2, ilm)
+                    for j in range(nt):
+                        i = idx[2, j]
+                        p = pl[2, j]
+                        wj = wts[2, j]
+                        _add(g_nm, b_nm, c_nm, i, wj * a0)
+                        _add(g_nm, b_nm, c_nm, i + p, wj * a1)
+                        _add(g_nm, b_nm, c_nm, i + 2 * p, wj * a2)
+            loss_b[b] = lb
     loss = 0.0
     for b in range(nb):
         loss += loss_b[b]
         for k in range(4):
             g_glob[k] += glob_b[b, k] if nb > 1 else 0.0
-    return loss * (1.0 / norm_count)
+    return loss * inv_n
 
 
 def _pass(mode, maps_and_records: tuple, consts: tuple, grads: tuple, g_glob, needs: tuple, cols, E, J) -> float:
@@ -590,47 +578,6 @@ def gn_sums(maps_and_records: tuple, light, s_par, alpha, p1, p2, normalized, f0
     return total, delta
 
 
-@njit(cache=True, error_model="numpy")
-def _gn_record(r, E, J, P, delta, uv, l2f, trilinear, acc, C, acc_off, acc_res, h_gg, g_g, pacc, cs, idx, wts, pl,
-               vals):
-    """Record r of `_gn_accumulate`: its sums onto its taps in acc (the levels from cs on: onto pacc) and
-    onto h_gg, g_g."""
-    nc = J.shape[2]
-    G = nc - P
-    nt = 8 if trilinear else 4
-    for q in range(C):
-        vals[q] = 0.0
-    for c in range(3):
-        ec = E[r, c]
-        om = 1.0 / max(abs(ec), delta)
-        o = 0
-        for p in range(P):
-            wp = om * J[r, c, p]
-            for q in range(p, P):
-                vals[o] += wp * J[r, c, q]
-                o += 1
-        for p in range(P):
-            vals[o + p] += om * J[r, c, p] * ec
-        o += P
-        for p in range(P):
-            wp = om * J[r, c, p]
-            for g in range(G):
-                vals[o + p * G + g] += wp * J[r, c, P + g]
-        for g in range(G):
-            wg = om * J[r, c, P + g]
-            for h in range(G):
-                h_gg[g, h] += wg * J[r, c, P + h]
-            g_g[g] += wg * ec
-    _taps(uv[r, 0], uv[r, 1], l2f[r], acc_off, acc_res, acc_res, trilinear, idx, wts, pl, 0)
-    for j in range(nt):
-        wj = wts[0, j]
-        if wj == 0.0:
-            continue
-        base = idx[0, j] * C
-        for q in range(C):
-            _add(acc, pacc, cs, base + q, wj * vals[q])
-
-
 @njit(cache=True, error_model="numpy", parallel=True)
 def _gn_accumulate(E, J, P, delta, uv, l2f, trilinear, acc, C, acc_off, acc_res, h_gg, g_g, order, starts, priv, cs):
     """`gn_sums`' second half: the per-record sums and their scatter onto the taps, over the bands of
@@ -638,20 +585,52 @@ def _gn_accumulate(E, J, P, delta, uv, l2f, trilinear, acc, C, acc_off, acc_res,
     h_gg, g_g per band, added here in band order)."""
     nb = starts.shape[0] - 1
     G = J.shape[2] - P
+    nt = 8 if trilinear else 4
     hb = np.zeros((nb, G, G), np.float64)
     gb = np.zeros((nb, G), np.float64)
     for parity in range(2):
-        for h in prange((nb - parity + 1) // 2):
-            b = 2 * h + parity
+        for bi in prange((nb - parity + 1) // 2):
+            b = 2 * bi + parity
             idx = np.empty((1, 8), np.int64)
             wts = np.empty((1, 8), np.float64)
             pl = np.empty((1, 8), np.int64)
             vals = np.empty(C, np.float64)
             hg = h_gg if nb == 1 else hb[b]  # one band: in place, the serial order
             gg = g_g if nb == 1 else gb[b]
-            for q in range(starts[b], starts[b + 1]):
-                _gn_record(order[q], E, J, P, delta, uv, l2f, trilinear, acc, C, acc_off, acc_res, hg, gg, priv[b], cs,
-                           idx, wts, pl, vals)
+            pb = priv[b]
+            for rq in range(starts[b], starts[b + 1]):
+                r = order[rq]
+                for q in range(C):
+                    vals[q] = 0.0
+                for c in range(3):
+                    ec = E[r, c]
+                    om = 1.0 / max(abs(ec), delta)
+                    o = 0
+                    for p in range(P):
+                        wp = om * J[r, c, p]
+                        for q in range(p, P):
+                            vals[o] += wp * J[r, c, q]
+                            o += 1
+                    for p in range(P):
+                        vals[o + p] += om * J[r, c, p] * ec
+                    o += P
+                    for p in range(P):
+                        wp = om * J[r, c, p]
+                        for g in range(G):
+                            vals[o + p * G + g] += wp * J[r, c, P + g]
+                    for g in range(G):
+                        wg = om * J[r, c, P + g]
+                        for h in range(G):
+                            hg[g, h] += wg * J[r, c, P + h]
+                        gg[g] += wg * ec
+                _taps(uv[r, 0], uv[r, 1], l2f[r], acc_off, acc_res, acc_res, trilinear, idx, wts, pl, 0)
+                for j in range(nt):
+                    wj = wts[0, j]
+                    if wj == 0.0:
+                        continue
+                    base = idx[0, j] * C
+                    for q in range(C):
+                        _add(acc, pb, cs, base + q, wj * vals[q])
     for b in range(nb if nb > 1 else 0):
         for g in range(G):
             for k in range(G):
