@@ -190,6 +190,22 @@ def record_bands(uv, nb):
     return order, starts
 
 
+@njit(cache=True)
+def _bands_of(starts, parity):
+    """The bands of one parity that hold records (a chunk of a level's records may fill only some)."""
+    nb = starts.shape[0] - 1
+    n = 0
+    for b in range(parity, nb, 2):
+        n += starts[b + 1] > starts[b]
+    out = np.empty(n, np.int64)
+    n = 0
+    for b in range(parity, nb, 2):
+        if starts[b + 1] > starts[b]:
+            out[n] = b
+            n += 1
+    return out
+
+
 def coarse_start(off: np.ndarray, hh: np.ndarray, nb: int, size: int, per_texel: int = 1) -> int:
     """Where the levels too coarse to be written in place by `nb` bands begin in a flat pyramid buffer of
     `size` elements (level k at off[k] · per_texel, hh[k] rows): `size` where every level is fine."""
@@ -246,9 +262,11 @@ def _records_pass(
     nc = cols.shape[0]
     loss_b = np.zeros(nb, np.float64)
     glob_b = np.zeros((nb, 4), np.float64)
+    chunk = numba.set_parallel_chunksize(1)  # a band at a time to a free thread (bands' sizes differ)
     for parity in range(2):
-        for bi in prange((nb - parity + 1) // 2):
-            b = 2 * bi + parity
+        todo = _bands_of(starts, parity)
+        for bi in prange(todo.shape[0]):
+            b = todo[bi]
             idx = np.empty((4, 8), np.int64)
             wts = np.empty((4, 8), np.float64)
             pl = np.empty((4, 8), np.int64)
@@ -503,6 +521,7 @@ def _records_pass(
                         _add(g_nm, b_nm, c_nm, i + p, wj * a1)
                         _add(g_nm, b_nm, c_nm, i + 2 * p, wj * a2)
             loss_b[b] = lb
+    numba.set_parallel_chunksize(chunk)
     loss = 0.0
     for b in range(nb):
         loss += loss_b[b]
@@ -588,9 +607,11 @@ def _gn_accumulate(E, J, P, delta, uv, l2f, trilinear, acc, C, acc_off, acc_res,
     nt = 8 if trilinear else 4
     hb = np.zeros((nb, G, G), np.float64)
     gb = np.zeros((nb, G), np.float64)
+    chunk = numba.set_parallel_chunksize(1)  # a band at a time to a free thread (bands' sizes differ)
     for parity in range(2):
-        for bi in prange((nb - parity + 1) // 2):
-            b = 2 * bi + parity
+        todo = _bands_of(starts, parity)
+        for bi in prange(todo.shape[0]):
+            b = todo[bi]
             idx = np.empty((1, 8), np.int64)
             wts = np.empty((1, 8), np.float64)
             pl = np.empty((1, 8), np.int64)
@@ -631,6 +652,7 @@ def _gn_accumulate(E, J, P, delta, uv, l2f, trilinear, acc, C, acc_off, acc_res,
                     base = idx[0, j] * C
                     for q in range(C):
                         _add(acc, pb, cs, base + q, wj * vals[q])
+    numba.set_parallel_chunksize(chunk)
     for b in range(nb if nb > 1 else 0):
         for g in range(G):
             for k in range(G):
