@@ -262,7 +262,6 @@ def _records_pass(
     nc = cols.shape[0]
     loss_b = np.zeros(nb, np.float64)
     glob_b = np.zeros((nb, 4), np.float64)
-    chunk = numba.set_parallel_chunksize(1)  # a band at a time to a free thread (bands' sizes differ)
     for parity in range(2):
         todo = _bands_of(starts, parity)
         for bi in prange(todo.shape[0]):
@@ -521,7 +520,6 @@ def _records_pass(
                         _add(g_nm, b_nm, c_nm, i + p, wj * a1)
                         _add(g_nm, b_nm, c_nm, i + 2 * p, wj * a2)
             loss_b[b] = lb
-    numba.set_parallel_chunksize(chunk)
     loss = 0.0
     for b in range(nb):
         loss += loss_b[b]
@@ -539,7 +537,12 @@ def _pass(mode, maps_and_records: tuple, consts: tuple, grads: tuple, g_glob, ne
     for m, (g, need) in enumerate(zip(grads, needs)):
         cs = coarse_start(maps_and_records[4 * m + 1], maps_and_records[4 * m + 2], nb, g.shape[0]) if need else g.shape[0]
         priv += [_private(g, cs, nb), cs]
-    loss = _records_pass(mode, *maps_and_records, *consts, *grads, g_glob, *needs, cols, E, J, order, starts, *priv)
+    chunk = numba.set_parallel_chunksize(1)  # a band at a time to a free thread (bands' sizes differ)
+    try:
+        loss = _records_pass(mode, *maps_and_records, *consts, *grads, g_glob, *needs, cols, E, J, order, starts,
+                             *priv)
+    finally:
+        numba.set_parallel_chunksize(chunk)
     for m, g in enumerate(grads):
         if priv[2 * m].shape[1]:
             _reduce_private(g, priv[2 * m], priv[2 * m + 1])
@@ -590,8 +593,12 @@ def gn_sums(maps_and_records: tuple, light, s_par, alpha, p1, p2, normalized, f0
     end = (int(acc_off[-1]) + int(acc_res[-1]) ** 2) * n_channels  # the levels this chunk writes
     cs = coarse_start(acc_off, acc_res, nb, end, n_channels)
     priv = _private(acc[:end], cs, nb)
-    _gn_accumulate(E, J, n_maps, delta, uv, l2f, trilinear, acc, n_channels, acc_off, acc_res, h_gg, g_g, order,
-                   starts, priv, cs)
+    chunk = numba.set_parallel_chunksize(1)
+    try:
+        _gn_accumulate(E, J, n_maps, delta, uv, l2f, trilinear, acc, n_channels, acc_off, acc_res, h_gg, g_g, order,
+                       starts, priv, cs)
+    finally:
+        numba.set_parallel_chunksize(chunk)
     if priv.shape[1]:
         _reduce_private(acc, priv, cs)
     return total, delta
@@ -607,7 +614,6 @@ def _gn_accumulate(E, J, P, delta, uv, l2f, trilinear, acc, C, acc_off, acc_res,
     nt = 8 if trilinear else 4
     hb = np.zeros((nb, G, G), np.float64)
     gb = np.zeros((nb, G), np.float64)
-    chunk = numba.set_parallel_chunksize(1)  # a band at a time to a free thread (bands' sizes differ)
     for parity in range(2):
         todo = _bands_of(starts, parity)
         for bi in prange(todo.shape[0]):
@@ -652,7 +658,6 @@ def _gn_accumulate(E, J, P, delta, uv, l2f, trilinear, acc, C, acc_off, acc_res,
                     base = idx[0, j] * C
                     for q in range(C):
                         _add(acc, pb, cs, base + q, wj * vals[q])
-    numba.set_parallel_chunksize(chunk)
     for b in range(nb if nb > 1 else 0):
         for g in range(G):
             for k in range(G):
