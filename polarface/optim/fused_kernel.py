@@ -19,6 +19,7 @@ channel c; their level-0 resolution `R = max(h[0], w[0])` sets the mip level
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 
 import numba
 import numpy as np
@@ -528,21 +529,30 @@ def _records_pass(
     return loss * inv_n
 
 
-def _pass(mode, maps_and_records: tuple, consts: tuple, grads: tuple, g_glob, needs: tuple, cols, E, J) -> float:
-    """`_records_pass` over bands (`bands_used`): the records' order, each trainable map's private coarse
+@contextmanager
+def _a_band_at_a_time():
+    """numba's parallel chunk size 1 inside the block (each band to a free thread: their sizes differ),
+    the caller's restored after."""
+    chunk = numba.set_parallel_chunksize(1)
+    try:
+        yield
+    finally:
+        numba.set_parallel_chunksize(chunk)
+
+
+def _pass(mode, maps_and_records: tuple, consts: tuple, grads: tuple, g_glob, needs: tuple, cols, E, J,
+          bands: tuple) -> float:
+    """`_records_pass` over `bands` (`record_bands`' order and starts): each trainable map's private coarse
     levels, and their sum in band order afterwards."""
-    nb = bands_used()
-    order, starts = record_bands(maps_and_records[16], nb)
+    order, starts = bands
+    nb = starts.shape[0] - 1
     priv = []
     for m, (g, need) in enumerate(zip(grads, needs)):
         cs = coarse_start(maps_and_records[4 * m + 1], maps_and_records[4 * m + 2], nb, g.shape[0]) if need else g.shape[0]
         priv += [_private(g, cs, nb), cs]
-    chunk = numba.set_parallel_chunksize(1)  # a band at a time to a free thread (bands' sizes differ)
-    try:
+    with _a_band_at_a_time():
         loss = _records_pass(mode, *maps_and_records, *consts, *grads, g_glob, *needs, cols, E, J, order, starts,
                              *priv)
-    finally:
-        numba.set_parallel_chunksize(chunk)
     for m, g in enumerate(grads):
         if priv[2 * m].shape[1]:
             _reduce_private(g, priv[2 * m], priv[2 * m + 1])
@@ -562,7 +572,7 @@ def fused_l1_loss(kd, kd_off, kd_h, kd_w, ks, ks_off, ks_h, ks_w, nm, nm_off, nm
     consts = (light, s_par, alpha, p1, p2, *lobe_constants(p1, p2, normalized), f0, use_fresnel, 0.0, trilinear,
               norm_count)
     return _pass(0, maps_and_records, consts, (g_kd, g_ks, g_nm, g_ka), g_glob, (need_kd, need_ks, need_nm, need_ka),
-                 np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3, 0)))
+                 np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3, 0)), record_bands(uv, bands_used()))
 
 
 def gn_sums(maps_and_records: tuple, light, s_par, alpha, p1, p2, normalized, f0, use_fresnel, beta, trilinear,
@@ -584,21 +594,18 @@ def gn_sums(maps_and_records: tuple, light, s_par, alpha, p1, p2, normalized, f0
     J = np.empty((n, 3, len(cols)), np.float64)
     zero = np.zeros(1, np.float64)
     consts = (light, s_par, alpha, p1, p2, *lobe_constants(p1, p2, normalized), f0, use_fresnel, beta, trilinear, 1.0)
-    total = _pass(1, maps_and_records, consts, (zero,) * 4, zero, (False,) * 4, cols, E, J)
-    delta = floor if floor >= 0.0 else floor_frac * total / max(3 * n, 1)
-    delta = max(delta, 1e-12)
     uv, l2f = maps_and_records[16], maps_and_records[23]
     nb = bands_used()
-    order, starts = record_bands(uv, nb)
+    order, starts = record_bands(uv, nb)  # one sort for both passes over the chunk
+    total = _pass(1, maps_and_records, consts, (zero,) * 4, zero, (False,) * 4, cols, E, J, (order, starts))
+    delta = floor if floor >= 0.0 else floor_frac * total / max(3 * n, 1)
+    delta = max(delta, 1e-12)
     end = (int(acc_off[-1]) + int(acc_res[-1]) ** 2) * n_channels  # the levels this chunk writes
     cs = coarse_start(acc_off, acc_res, nb, end, n_channels)
     priv = _private(acc[:end], cs, nb)
-    chunk = numba.set_parallel_chunksize(1)
-    try:
+    with _a_band_at_a_time():
         _gn_accumulate(E, J, n_maps, delta, uv, l2f, trilinear, acc, n_channels, acc_off, acc_res, h_gg, g_g, order,
                        starts, priv, cs)
-    finally:
-        numba.set_parallel_chunksize(chunk)
     if priv.shape[1]:
         _reduce_private(acc, priv, cs)
     return total, delta
